@@ -1,0 +1,5 @@
+"""ContactWorld-PyBullet simulation server: tasks, observations and (later) evaluation."""
+from cw_server.env import ContactWorldEnv, make_env
+from cw_server.tasks.success import success
+
+__all__ = ["ContactWorldEnv", "make_env", "success"]

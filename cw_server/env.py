@@ -1,0 +1,103 @@
+"""The Gymnasium face of a task: `make_env(task_id, modalities=..., seed=...)`.
+
+Reward is the paper's success indicator when a goal is given (`reset(options={"goal": ...})`),
+otherwise 0: ContactWorld scores goal-reaching, not shaped returns. `reset` can also start
+from an explicit `SimState` (`options={"state": ...}`), which is how held-out initial-goal
+pairs are replayed.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+from cw_client.modalities import MODALITY_SPECS, POINTCLOUD
+from cw_server.sim.controller import validate_action
+from cw_server.sim.observations import ObservationSuite
+from cw_server.sim.physics import PhysicsConfig
+from cw_server.sim.state import SimState
+from cw_server.sim.world import World
+from cw_server.tasks.base import Task
+from cw_server.tasks.registry import make_task
+from cw_server.tasks.success import pose_errors
+
+
+def _observation_space(modalities: tuple[str, ...]) -> spaces.Dict:
+    boxes = {}
+    for key in modalities:
+        spec = MODALITY_SPECS[key]
+        if spec.dtype == np.uint8:
+            boxes[key] = spaces.Box(0, 255, spec.shape, np.uint8)
+        elif key == POINTCLOUD:
+            boxes[key] = spaces.Box(-np.inf, np.inf, spec.shape, np.float32)
+        else:
+            boxes[key] = spaces.Box(-np.inf, np.inf, spec.shape, np.float32)
+    return spaces.Dict(boxes)
+
+
+class ContactWorldEnv(gymnasium.Env):
+    metadata = {"render_modes": []}
+
+    def __init__(self, task: Task, modalities: tuple[str, ...] = (), seed: int | None = None,
+                 physics: PhysicsConfig = PhysicsConfig()) -> None:
+        self.task = task
+        self.suite = ObservationSuite(modalities)
+        self.world = World(task.build_scene, physics)
+        self.observation_space = _observation_space(self.suite.modalities)
+        self.action_space = spaces.Box(-1.0, 1.0, (task.spec.action_dim,), np.float32)
+        self._first_seed = seed
+        self._goal: Any = None
+        self._t = 0
+
+    @property
+    def modalities(self) -> tuple[str, ...]:
+        return self.suite.modalities
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is None and self._first_seed is not None:
+            seed, self._first_seed = self._first_seed, None
+        super().reset(seed=seed)
+        options = options or {}
+        state = options.get("state")
+        if state is not None:
+            self.world.set_state(state)
+        else:
+            self.world.rebuild()
+            self.task.initialise(self.world, self.np_random)
+        self._goal = options.get("goal")
+        self._t = 0
+        return self.suite.observe(self.world), self._info()
+
+    def step(self, action: Any):
+        validated = validate_action(action, self.task.spec.action_dim)
+        self.world.step(validated)
+        self._t += 1
+        info = self._info()
+        succeeded = bool(info.get("success", False))
+        truncated = self._t >= self.task.spec.max_episode_steps
+        return self.suite.observe(self.world), float(succeeded), succeeded, truncated, info
+
+    def get_state(self) -> SimState:
+        return self.world.get_state()
+
+    def set_state(self, state: SimState) -> None:
+        self.world.set_state(state)
+
+    def _info(self) -> dict[str, Any]:
+        info: dict[str, Any] = {"t": self._t, "object_pose": self.world.object_pose(), "ee_pose": self.world.ee_pose()}
+        if self._goal is not None:
+            errors = pose_errors(info, self._goal)
+            info["errors"] = errors.as_dict()
+            info["success"] = errors.success
+        return info
+
+    def close(self) -> None:
+        self.world.close()
+
+
+def make_env(task_id: str, modalities: tuple[str, ...] | list[str] = (), seed: int | None = None,
+             physics: PhysicsConfig = PhysicsConfig()) -> ContactWorldEnv:
+    """Build the Gymnasium environment of a registered task with the given observations."""
+    return ContactWorldEnv(make_task(task_id), tuple(modalities), seed=seed, physics=physics)

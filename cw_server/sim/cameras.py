@@ -1,0 +1,77 @@
+"""Pinhole cameras rendered with PyBullet's TinyRenderer (CPU, headless, deterministic).
+
+A camera is a frozen spec (resolution, field of view, clipping planes) plus a pose: fixed
+in the world for the front view, attached to the hand for the wrist view. OpenGL-based
+renderers are avoided on purpose: they need a display or EGL and are no faster in
+software (benchmarks/RESULTS.md).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pybullet_utils.bullet_client import BulletClient
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    width: int = 256
+    height: int = 256
+    fov_deg: float = 45.0
+    near: float = 0.02
+    far: float = 2.0
+
+    def projection_matrix(self, client: BulletClient) -> list[float]:
+        return client.computeProjectionMatrixFOV(self.fov_deg, self.width / self.height, self.near, self.far)
+
+    def linearise_depth(self, depth_buffer: np.ndarray) -> np.ndarray:
+        """Metric distance along the optical axis from TinyRenderer's [0, 1] depth buffer."""
+        return self.far * self.near / (self.far - (self.far - self.near) * depth_buffer)
+
+
+@dataclass(frozen=True)
+class CameraPose:
+    eye: tuple[float, float, float]
+    target: tuple[float, float, float]
+    up: tuple[float, float, float]
+
+
+@dataclass
+class CameraImage:
+    rgb: np.ndarray  # (H, W, 3) uint8
+    depth: np.ndarray | None  # (H, W) float32 metres along the optical axis, when asked for
+    view: np.ndarray  # 4x4 column-major view matrix as PyBullet returns it
+    projection: np.ndarray
+
+
+def render(client: BulletClient, spec: CameraSpec, pose: CameraPose, with_depth: bool,
+           light_color: tuple[float, float, float] = (1.0, 1.0, 1.0)) -> CameraImage:
+    """Render one frame; depth is linearised only when requested."""
+    view = client.computeViewMatrix(pose.eye, pose.target, pose.up)
+    projection = spec.projection_matrix(client)
+    _, _, rgba, depth, _ = client.getCameraImage(
+        spec.width, spec.height, viewMatrix=view, projectionMatrix=projection,
+        renderer=client.ER_TINY_RENDERER, flags=client.ER_NO_SEGMENTATION_MASK,
+        lightDirection=[0.4, -0.3, 1.0], lightColor=list(light_color), shadow=0,
+    )
+    rgba = np.asarray(rgba, dtype=np.uint8).reshape(spec.height, spec.width, 4)
+    linear = None
+    if with_depth:
+        buffer = np.asarray(depth, dtype=np.float32).reshape(spec.height, spec.width)
+        linear = spec.linearise_depth(buffer).astype(np.float32)
+    return CameraImage(rgb=np.ascontiguousarray(rgba[..., :3]), depth=linear,
+                       view=np.asarray(view), projection=np.asarray(projection))
+
+
+FRONT_POSE = CameraPose(eye=(1.05, 0.0, 0.42), target=(0.5, 0.0, 0.05), up=(0.0, 0.0, 1.0))
+
+
+def wrist_pose(hand_position: np.ndarray, hand_rotation: np.ndarray) -> CameraPose:
+    """A camera on the hand, 6 cm off-axis, looking past the fingertips.
+
+    `hand_rotation` is the hand's 3x3 rotation matrix; its z axis points along the fingers.
+    """
+    x_axis, z_axis = hand_rotation[:, 0], hand_rotation[:, 2]
+    eye = hand_position + 0.06 * x_axis + 0.03 * z_axis
+    target = hand_position + 0.16 * z_axis
+    return CameraPose(eye=tuple(eye), target=tuple(target), up=tuple(x_axis))

@@ -1,0 +1,106 @@
+"""Relative Cartesian end-effector control, the ContactWorld action interface.
+
+An action is `[dx, dy, dz, droll, dpitch, dyaw]` in the robot base frame (here the world
+frame: the base sits at the origin, unrotated), scaled by 0.01 m and 0.05 rad per unit and
+clipped to [-1, 1]; a 7th entry, where present, commands the gripper from -1 (open) to
++1 (closed). The controller keeps a target pose that each action moves, solves IK once per
+control step and leaves the joint motors to track it over the physics substeps.
+
+The target is kept within a leash of the measured pose so that pushing against a jammed
+part cannot wind the target up into an unbounded force.
+"""
+from __future__ import annotations
+
+import numpy as np
+from pybullet_utils.bullet_client import BulletClient
+
+from cw_server.sim.robot import FINGER_OPEN, Panda
+
+TRANSLATION_PER_UNIT = 0.01  # m
+ROTATION_PER_UNIT = 0.05  # rad
+POSITION_LEASH = 0.02  # m between target and measured end-effector position
+ROTATION_LEASH = 0.2  # rad between target and measured orientation
+
+
+class ActionError(ValueError):
+    """An action of the wrong shape or with non-finite entries."""
+
+
+def validate_action(action: object, dim: int) -> np.ndarray:
+    """Return the action as float64, clipped to [-1, 1]; raise ActionError if malformed."""
+    try:
+        array = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise ActionError(f"action must be numeric, got {type(action).__name__}") from error
+    if array.shape != (dim,):
+        raise ActionError(f"action must have shape ({dim},), got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ActionError(f"action must be finite, got {array.tolist()}")
+    return np.clip(array, -1.0, 1.0)
+
+
+def gripper_opening(command: float) -> float:
+    """Finger opening (m per finger) for a gripper command in [-1 (open), +1 (closed)]."""
+    return FINGER_OPEN * (1.0 - command) / 2.0
+
+
+class CartesianController:
+    """Moves a target end-effector pose by each action and drives the arm to it."""
+
+    def __init__(self, robot: Panda) -> None:
+        self.robot = robot
+        self.client: BulletClient = robot.client
+        self.target_position, self.target_orientation = robot.ee_pose()
+        self.gripper_command = -1.0
+
+    def sync_target_to_robot(self) -> None:
+        """Make the measured pose the target (after a reset or teleport)."""
+        self.target_position, self.target_orientation = self.robot.ee_pose()
+
+    def set_target(self, position: np.ndarray, orientation: np.ndarray, gripper_command: float) -> None:
+        """Restore a saved target and re-send the motor commands it implies."""
+        self.target_position = np.asarray(position, dtype=float).copy()
+        self.target_orientation = np.asarray(orientation, dtype=float).copy()
+        self.gripper_command = float(gripper_command)
+        self._send()
+
+    def apply(self, action: np.ndarray) -> None:
+        """Move the target by a validated, clipped action and command the motors."""
+        position, orientation = self.robot.ee_pose()
+        delta_position = action[:3] * TRANSLATION_PER_UNIT
+        delta_rotation = self.client.getQuaternionFromEuler((action[3:6] * ROTATION_PER_UNIT).tolist())
+        target_position = self.target_position + delta_position
+        _, target_orientation = self.client.multiplyTransforms(
+            [0, 0, 0], delta_rotation, [0, 0, 0], self.target_orientation.tolist()
+        )
+        self.target_position = _leash_position(target_position, position)
+        self.target_orientation = _leash_orientation(np.array(target_orientation), orientation)
+        if action.shape[0] == 7:
+            self.gripper_command = float(action[6])
+        self._send()
+
+    def _send(self) -> None:
+        self.robot.command_arm(self.robot.solve_ik(self.target_position, self.target_orientation))
+        self.robot.command_gripper(gripper_opening(self.gripper_command))
+
+
+def _leash_position(target: np.ndarray, measured: np.ndarray) -> np.ndarray:
+    offset = target - measured
+    distance = float(np.linalg.norm(offset))
+    if distance <= POSITION_LEASH:
+        return target
+    return measured + offset * (POSITION_LEASH / distance)
+
+
+def _leash_orientation(target: np.ndarray, measured: np.ndarray) -> np.ndarray:
+    """Slerp the target back towards the measured orientation if it ran too far ahead."""
+    dot = float(np.clip(abs(np.dot(target, measured)), -1.0, 1.0))
+    angle = 2.0 * np.arccos(dot)
+    if angle <= ROTATION_LEASH:
+        return target
+    if np.dot(target, measured) < 0:
+        target = -target
+    fraction = ROTATION_LEASH / angle
+    half = angle / 2.0
+    blended = (np.sin((1 - fraction) * half) * measured + np.sin(fraction * half) * target) / np.sin(half)
+    return blended / np.linalg.norm(blended)

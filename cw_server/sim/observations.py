@@ -1,0 +1,75 @@
+"""Computes exactly the observations an environment was created with.
+
+Rendering dominates the cost of a step, so work is shared and skipped: each finger's
+contact is queried once for its depth, RGB and force field, and nothing is computed for
+modalities that were not requested.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from cw_client.modalities import (
+    FINGERS, FRONT, POINTCLOUD, WRIST, tactile_depth_key, tactile_force_field_key, tactile_rgb_key,
+    validate_modalities,
+)
+from cw_server.sim.cameras import FRONT_POSE, CameraSpec, render, wrist_pose
+from cw_server.sim.pointcloud import Workspace, sample_pointcloud
+from cw_server.sim.tactile.sensor import TactileSensor
+from cw_server.sim.world import World
+
+CAMERA = CameraSpec()
+# The point cloud comes from its own 128 x 128 RGB-D render of the front camera: renderer
+# cost is mostly pixel fill (256 x 256: ~14 ms, 128 x 128: ~4 ms here) and 16k pixels
+# leave several thousand workspace points for farthest-point sampling down to 1024. It
+# never depends on whether `front` is also requested, so datasets stay consistent.
+POINTCLOUD_CAMERA = CameraSpec(width=128, height=128)
+
+
+class ObservationSuite:
+    """Renders the requested modalities of a world."""
+
+    def __init__(self, modalities: tuple[str, ...] | list[str], workspace: Workspace = Workspace()) -> None:
+        self.modalities = validate_modalities(tuple(modalities))
+        self.workspace = workspace
+        self._sensors: dict[str, TactileSensor] = {}
+        self._robot = None
+
+    def _sensor(self, world: World, finger: str) -> TactileSensor:
+        if self._robot is not world.robot:  # the world was rebuilt: new body ids
+            self._sensors, self._robot = {}, world.robot
+        if finger not in self._sensors:
+            self._sensors[finger] = TactileSensor(world.robot, finger)
+        return self._sensors[finger]
+
+    def observe(self, world: World) -> dict[str, np.ndarray]:
+        wanted = set(self.modalities)
+        obs: dict[str, np.ndarray] = {}
+        light = world.scene.light_color
+        if FRONT in wanted:
+            obs[FRONT] = render(world.client, CAMERA, FRONT_POSE, with_depth=False, light_color=light).rgb
+        if POINTCLOUD in wanted:
+            image = render(world.client, POINTCLOUD_CAMERA, FRONT_POSE, with_depth=True, light_color=light)
+            obs[POINTCLOUD] = sample_pointcloud(image, POINTCLOUD_CAMERA, self.workspace)
+        if WRIST in wanted:
+            position, orientation = world.robot.link_pose(world.robot.hand_link)
+            rotation = np.array(world.client.getMatrixFromQuaternion(orientation)).reshape(3, 3)
+            obs[WRIST] = render(world.client, CAMERA, wrist_pose(position, rotation), with_depth=False,
+                                light_color=light).rgb
+        for finger in FINGERS:
+            self._observe_finger(world, finger, wanted, obs)
+        return {key: obs[key] for key in self.modalities}
+
+    def _observe_finger(self, world: World, finger: str, wanted: set[str], obs: dict[str, np.ndarray]) -> None:
+        depth_key, rgb_key, ff_key = tactile_depth_key(finger), tactile_rgb_key(finger), tactile_force_field_key(finger)
+        if not wanted & {depth_key, rgb_key, ff_key}:
+            return
+        sensor = self._sensor(world, finger)
+        snapshot = sensor.read_contact()
+        if wanted & {depth_key, rgb_key}:
+            depth = sensor.depth(snapshot)
+            if depth_key in wanted:
+                obs[depth_key] = depth
+            if rgb_key in wanted:
+                obs[rgb_key] = sensor.rgb(depth)
+        if ff_key in wanted:
+            obs[ff_key] = sensor.force_field(snapshot)

@@ -1,0 +1,48 @@
+"""The complete simulator state as explicit numbers.
+
+Everything needed to resume a rollout: robot joints, every free body's pose and velocity,
+task-specific joints and constraints, and the controller's target. Held-out benchmark
+pairs store these numbers rather than PyBullet's binary snapshots, which carry no
+cross-version or cross-machine guarantee.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class SimState:
+    robot_positions: np.ndarray  # (J,) every movable robot joint
+    robot_velocities: np.ndarray  # (J,)
+    body_poses: np.ndarray  # (B, 7) xyz + xyzw quaternion of each dynamic task body
+    body_velocities: np.ndarray  # (B, 6) linear + angular
+    task_state: np.ndarray  # (T,) task-defined: articulated joints, constraint engagement
+    target_pose: np.ndarray  # (7,) controller target xyz + xyzw
+    gripper_command: np.ndarray  # (1,)
+    # Derived readings, ignored on restore: they let a stored state be scored without
+    # forward kinematics (goal poses of benchmark pairs come straight from here).
+    object_pose: np.ndarray  # (7,) manipulated object xyz + xyzw
+    ee_pose: np.ndarray  # (7,) end effector (grasp target) xyz + xyzw
+
+    def to_vector(self) -> np.ndarray:
+        """Flat float64 vector (dataset column `state`); layout fixed per task."""
+        return np.concatenate([np.ravel(getattr(self, f.name)) for f in fields(self)]).astype(np.float64)
+
+    @classmethod
+    def from_vector(cls, vector: np.ndarray, like: "SimState") -> "SimState":
+        """Inverse of `to_vector`, taking array shapes from a state of the same task."""
+        vector = np.asarray(vector, dtype=np.float64)
+        expected = like.to_vector().shape
+        if vector.shape != expected:
+            raise ValueError(f"state vector has shape {vector.shape}, this task needs {expected}")
+        values, offset = {}, 0
+        for f in fields(cls):
+            template = getattr(like, f.name)
+            values[f.name] = vector[offset : offset + template.size].reshape(template.shape)
+            offset += template.size
+        return cls(**values)
+
+    def allclose(self, other: "SimState", atol: float = 0.0) -> bool:
+        return bool(np.allclose(self.to_vector(), other.to_vector(), rtol=0.0, atol=atol))

@@ -1,0 +1,104 @@
+"""One GelSight-like fingertip sensor: depth, RGB and force field from one contact query.
+
+Per control step the sensor reads the gel pad's pose, the box shapes near it and the
+normal force PyBullet reports on the pad once (`read_contact`); each requested modality is
+then derived from that snapshot, so asking for depth and RGB costs one ray cast.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pybullet_utils.bullet_client import BulletClient
+
+from cw_server.sim.robot import Panda
+from cw_server.sim.tactile.force_field import TaxelKinematics, penalty_force_field
+from cw_server.sim.tactile.gel import BoxShape, GelSpec, box_shapes, cast_rays, link_frame
+from cw_server.sim.tactile.optics import GelOptics
+
+AABB_MARGIN = 0.004  # m around the pad when looking for shapes that may touch it
+
+
+@dataclass
+class ContactSnapshot:
+    camera_position: np.ndarray
+    camera_rotation: np.ndarray
+    shapes: list[BoxShape]
+    push_depth: float  # m, TACTO-style gel deformation from the measured normal force
+    normal_force: float  # N, summed over PyBullet's contacts on the pad
+
+
+class TactileSensor:
+    """The sensor on one finger of `robot`."""
+
+    def __init__(self, robot: Panda, finger: str, spec: GelSpec = GelSpec()) -> None:
+        self.robot = robot
+        self.client: BulletClient = robot.client
+        self.finger = finger
+        self.spec = spec
+        self.links = robot.fingers[finger]
+        self._own_links = {self.links.joint, self.links.gel, self.links.gel_camera}
+        self._optics: GelOptics | None = None
+
+    @property
+    def optics(self) -> GelOptics:
+        """Built on first use: a world without tactile RGB never loads the shading table."""
+        if self._optics is None:
+            self._optics = GelOptics(shape=self.spec.image_shape, mm_per_pixel=self.spec.pixel_pitch * 1e3)
+        return self._optics
+
+    def read_contact(self) -> ContactSnapshot:
+        client, body = self.client, self.robot.body
+        camera_position, camera_rotation = link_frame(client, body, self.links.gel_camera)
+        low, high = client.getAABB(body, self.links.gel)
+        overlapping = client.getOverlappingObjects(
+            np.array(low) - AABB_MARGIN, np.array(high) + AABB_MARGIN) or []
+        shapes: list[BoxShape] = []
+        for other_body, other_link in sorted(set(overlapping)):
+            if other_body == body and other_link in self._own_links:
+                continue
+            shapes.extend(box_shapes(client, other_body, other_link))
+        normal_force = sum(c[9] for c in client.getContactPoints(bodyA=body, linkIndexA=self.links.gel))
+        return ContactSnapshot(camera_position, camera_rotation, shapes,
+                               self.spec.push_depth(normal_force), normal_force)
+
+    def _indentation(self, snapshot: ContactSnapshot, shape: tuple[int, int], with_normals: bool):
+        xs, ys = self.spec.grid(shape)
+        hits = cast_rays(xs, ys, snapshot.camera_position, snapshot.camera_rotation,
+                         snapshot.shapes, self.spec, with_normals)
+        depth = np.clip(snapshot.push_depth - hits.distance, 0.0, self.spec.max_indentation)
+        return depth, hits, xs, ys
+
+    def depth(self, snapshot: ContactSnapshot) -> np.ndarray:
+        """(320, 240) float32 gel indentation in metres; 0 where nothing touches."""
+        depth, _, _, _ = self._indentation(snapshot, self.spec.image_shape, with_normals=False)
+        return depth.astype(np.float32)
+
+    def rgb(self, depth: np.ndarray) -> np.ndarray:
+        """(320, 240, 3) uint8 GelSight-like image of an indentation map."""
+        return self.optics.render(depth)
+
+    def force_field(self, snapshot: ContactSnapshot) -> np.ndarray:
+        """(10, 14, 3) float32 TacSL force field [normal, shear_x, shear_y] in newtons."""
+        depth, hits, xs, ys = self._indentation(snapshot, self.spec.taxel_shape, with_normals=True)
+        gx, gy = np.meshgrid(xs, ys)
+        local = np.stack([gx, gy, np.full_like(gx, self.spec.surface_distance)], axis=-1)
+        points = snapshot.camera_position + local @ snapshot.camera_rotation.T
+        velocity = self._point_velocity(self.robot.body, self.links.gel, points)
+        for k, box in enumerate(snapshot.shapes):
+            mask = hits.shape_index == k
+            if mask.any():
+                velocity[mask] -= self._point_velocity(box.body, box.link, points[mask])
+        kinematics = TaxelKinematics(penetration=depth, normal=hits.normal, relative_velocity=velocity)
+        return penalty_force_field(kinematics, snapshot.camera_rotation)
+
+    def _point_velocity(self, body: int, link: int, points: np.ndarray) -> np.ndarray:
+        """World velocity of material points rigidly attached to a link (or the base, -1)."""
+        client = self.client
+        if link == -1:
+            com = np.array(client.getBasePositionAndOrientation(body)[0])
+            linear, angular = map(np.array, client.getBaseVelocity(body))
+        else:
+            state = client.getLinkState(body, link, computeLinkVelocity=1)
+            com, linear, angular = np.array(state[0]), np.array(state[6]), np.array(state[7])
+        return linear + np.cross(angular, points - com)

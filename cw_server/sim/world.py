@@ -1,0 +1,116 @@
+"""One simulated world: physics client, table, robot, controller and a task's scene.
+
+The world knows nothing about particular tasks: a `SceneBuilder` (supplied by a task)
+adds the bodies and says which of them move and which one is the manipulated object.
+Restoring a state rebuilds the world from scratch, so no contact cache or warm-start data
+from an earlier rollout can leak in: a restored state plus the same actions gives the
+same trajectory in any process.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Protocol
+
+import numpy as np
+from pybullet_utils.bullet_client import BulletClient
+
+from cw_server.sim.controller import CartesianController
+from cw_server.sim.physics import PhysicsConfig, configure, connect
+from cw_server.sim.robot import Panda
+from cw_server.sim.shapes import Box, create_box_body
+from cw_server.sim.state import SimState
+
+TABLE_TOP_Z = 0.0
+CONTACT_ERP = 0.9  # measured: 0.2 (default) lets a 40 N grasp sink 1-2.5 mm into a box
+
+
+@dataclass
+class Scene:
+    """What a task added to the world."""
+
+    object_body: int  # success is measured on this body's pose
+    posed_bodies: list[int]  # bodies whose pose and velocity are state: free or randomly placed
+    light_color: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    read_task_state: Callable[[], np.ndarray] = field(default=lambda: np.zeros(0))
+    write_task_state: Callable[[np.ndarray], None] = field(default=lambda values: None)
+
+
+class SceneBuilder(Protocol):
+    def __call__(self, client: BulletClient) -> Scene: ...
+
+
+def pose_array(position, orientation) -> np.ndarray:
+    return np.concatenate([np.asarray(position, dtype=float), np.asarray(orientation, dtype=float)])
+
+
+class World:
+    def __init__(self, build_scene: SceneBuilder, physics: PhysicsConfig = PhysicsConfig()) -> None:
+        self.physics = physics
+        self.client = connect(physics)
+        self._build_scene = build_scene
+        self.rebuild()
+
+    def rebuild(self) -> None:
+        """Empty the simulation and create every body again, in the same order."""
+        client = self.client
+        client.resetSimulation()
+        configure(client, self.physics)
+        client.setPhysicsEngineParameter(contactERP=CONTACT_ERP)
+        self.table = create_box_body(client, [Box((1.0, 1.2, 0.05), (0.0, 0.0, -0.025))],
+                                     (0.45, 0.0, TABLE_TOP_Z), rgba=(0.72, 0.66, 0.56, 1.0), friction=0.6)
+        self.robot = Panda(client)
+        self.scene = self._build_scene(client)
+        self.controller = CartesianController(self.robot)
+
+    def step(self, action: np.ndarray) -> None:
+        """Apply a validated action and advance one control step."""
+        self.controller.apply(action)
+        self.advance()
+
+    def advance(self) -> None:
+        """Run one control step's physics substeps with the current motor commands."""
+        # One call per substep rather than PyBullet's internal substepping: contact forces
+        # read afterwards are then those of the last substep, not divided by the substeps.
+        for _ in range(self.physics.substeps):
+            self.client.stepSimulation()
+
+    def object_pose(self) -> np.ndarray:
+        return pose_array(*self.client.getBasePositionAndOrientation(self.scene.object_body))
+
+    def ee_pose(self) -> np.ndarray:
+        return pose_array(*self.robot.ee_pose())
+
+    def get_state(self) -> SimState:
+        client, robot = self.client, self.robot
+        joints = client.getJointStates(robot.body, robot.movable_joints)
+        bodies = self.scene.posed_bodies
+        return SimState(
+            robot_positions=np.array([j[0] for j in joints]),
+            robot_velocities=np.array([j[1] for j in joints]),
+            body_poses=np.array([pose_array(*client.getBasePositionAndOrientation(b)) for b in bodies]).reshape(-1, 7),
+            body_velocities=np.array([np.concatenate(client.getBaseVelocity(b)) for b in bodies]).reshape(-1, 6),
+            task_state=np.asarray(self.scene.read_task_state(), dtype=float),
+            target_pose=pose_array(self.controller.target_position, self.controller.target_orientation),
+            gripper_command=np.array([self.controller.gripper_command]),
+            object_pose=self.object_pose(),
+            ee_pose=self.ee_pose(),
+        )
+
+    def set_state(self, state: SimState) -> None:
+        """Rebuild the world and put every quantity of `state` back."""
+        template = self.get_state()
+        if state.to_vector().shape != template.to_vector().shape:
+            raise ValueError("state does not belong to this task (array sizes differ)")
+        self.rebuild()
+        client, robot = self.client, self.robot
+        for joint, q, qd in zip(robot.movable_joints, state.robot_positions, state.robot_velocities):
+            client.resetJointState(robot.body, joint, float(q), float(qd))
+        for body, pose, velocity in zip(self.scene.posed_bodies, state.body_poses, state.body_velocities):
+            client.resetBasePositionAndOrientation(body, pose[:3].tolist(), pose[3:].tolist())
+            client.resetBaseVelocity(body, velocity[:3].tolist(), velocity[3:].tolist())
+        self.scene.write_task_state(state.task_state)
+        self.controller.set_target(state.target_pose[:3], state.target_pose[3:], float(state.gripper_command[0]))
+
+    def close(self) -> None:
+        if self.client.isConnected():
+            self.client.disconnect()
