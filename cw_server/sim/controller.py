@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 from pybullet_utils.bullet_client import BulletClient
 
-from cw_server.sim.robot import FINGER_OPEN, Panda
+from cw_server.sim.robot import FINGER_OPEN, GRIP_FORCE, Panda
 
 TRANSLATION_PER_UNIT = 0.01  # m
 ROTATION_PER_UNIT = 0.05  # rad
@@ -47,8 +47,9 @@ def gripper_opening(command: float) -> float:
 class CartesianController:
     """Moves a target end-effector pose by each action and drives the arm to it."""
 
-    def __init__(self, robot: Panda) -> None:
+    def __init__(self, robot: Panda, grip_force: float = GRIP_FORCE) -> None:
         self.robot = robot
+        self.grip_force = grip_force  # N per finger; a world setting, not part of the state
         self.client: BulletClient = robot.client
         self.target_position, self.target_orientation = robot.ee_pose()
         self.gripper_command = -1.0
@@ -81,7 +82,7 @@ class CartesianController:
 
     def _send(self) -> None:
         self.robot.command_arm(self.robot.solve_ik(self.target_position, self.target_orientation))
-        self.robot.command_gripper(gripper_opening(self.gripper_command))
+        self.robot.command_gripper(gripper_opening(self.gripper_command), self.grip_force)
 
 
 def _leash_position(target: np.ndarray, measured: np.ndarray) -> np.ndarray:

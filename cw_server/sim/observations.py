@@ -38,7 +38,7 @@ class ObservationSuite:
         if self._robot is not world.robot:  # the world was rebuilt: new body ids
             self._sensors, self._robot = {}, world.robot
         if finger not in self._sensors:
-            self._sensors[finger] = TactileSensor(world.robot, finger)
+            self._sensors[finger] = TactileSensor(world, finger)
         return self._sensors[finger]
 
     def observe(self, world: World) -> dict[str, np.ndarray]:

@@ -19,7 +19,7 @@ from cw_server.sim.cameras import CameraImage, CameraSpec
 class Workspace:
     """Axis-aligned crop box in the world frame (metres); z starts above the table top."""
 
-    low: tuple[float, float, float] = (0.25, -0.35, 0.001)
+    low: tuple[float, float, float] = (0.25, -0.35, 0.003)
     high: tuple[float, float, float] = (0.85, 0.35, 0.45)
 
     def contains(self, points: np.ndarray) -> np.ndarray:

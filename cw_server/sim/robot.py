@@ -108,11 +108,11 @@ class Panda:
             positionGains=[ARM_POSITION_GAIN] * len(self.arm_joints),
         )
 
-    def command_gripper(self, finger_opening: float) -> None:
-        """Drive both fingers to `finger_opening` (m per finger) with at most GRIP_FORCE each."""
+    def command_gripper(self, finger_opening: float, force: float = GRIP_FORCE) -> None:
+        """Drive both fingers to `finger_opening` (m per finger) with at most `force` N each."""
         self.client.setJointMotorControlArray(
             self.body, self.finger_joints, self.client.POSITION_CONTROL,
-            targetPositions=[finger_opening] * 2, forces=[GRIP_FORCE] * 2,
+            targetPositions=[finger_opening] * 2, forces=[force] * 2,
             positionGains=[0.02] * 2,
         )
 

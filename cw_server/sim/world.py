@@ -61,9 +61,33 @@ class World:
         self.robot = Panda(client)
         self.scene = self._build_scene(client)
         self.controller = CartesianController(self.robot)
+        self.motion_reference = self.tracked_poses()
+
+    def tracked_frames(self) -> list[tuple[int, int]]:
+        """(body, link) of the frames whose motion over a control step the sensors use."""
+        gels = [(self.robot.body, finger.gel) for finger in self.robot.fingers.values()]
+        return gels + [(body, -1) for body in self.scene.posed_bodies]
+
+    def tracked_poses(self) -> np.ndarray:
+        poses = []
+        for body, link in self.tracked_frames():
+            if link == -1:
+                poses.append(pose_array(*self.client.getBasePositionAndOrientation(body)))
+            else:
+                poses.append(pose_array(*self.client.getLinkState(body, link)[:2]))
+        return np.array(poses)
+
+    def previous_pose(self, body: int, link: int) -> np.ndarray | None:
+        """Pose of a tracked frame at the start of the last control step (None if untracked,
+        i.e. a body that never moves)."""
+        frames = self.tracked_frames()
+        if (body, link) not in frames:
+            return None
+        return self.motion_reference[frames.index((body, link))]
 
     def step(self, action: np.ndarray) -> None:
         """Apply a validated action and advance one control step."""
+        self.motion_reference = self.tracked_poses()
         self.controller.apply(action)
         self.advance()
 
@@ -92,6 +116,7 @@ class World:
             task_state=np.asarray(self.scene.read_task_state(), dtype=float),
             target_pose=pose_array(self.controller.target_position, self.controller.target_orientation),
             gripper_command=np.array([self.controller.gripper_command]),
+            motion_reference=self.motion_reference.copy(),
             object_pose=self.object_pose(),
             ee_pose=self.ee_pose(),
         )
@@ -110,6 +135,7 @@ class World:
             client.resetBaseVelocity(body, velocity[:3].tolist(), velocity[3:].tolist())
         self.scene.write_task_state(state.task_state)
         self.controller.set_target(state.target_pose[:3], state.target_pose[3:], float(state.gripper_command[0]))
+        self.motion_reference = np.array(state.motion_reference, dtype=float).copy()
 
     def close(self) -> None:
         if self.client.isConnected():

@@ -12,7 +12,6 @@ from dataclasses import dataclass
 import numpy as np
 from pybullet_utils.bullet_client import BulletClient
 
-from cw_server.sim.controller import gripper_opening
 from cw_server.sim.shapes import Box, create_box_body
 from cw_server.sim.world import TABLE_TOP_Z, Scene, World
 from cw_server.tasks.base import Task, TaskSpec
@@ -91,6 +90,5 @@ class InsertionTask(Task):
         client.resetBasePositionAndOrientation(self.plug, plug_position, plug_orientation)
         world.controller.sync_target_to_robot()
         world.controller.gripper_command = GRIP_CLOSED
-        world.robot.command_gripper(gripper_opening(GRIP_CLOSED))
         for _ in range(SETTLE_STEPS):
             world.step(np.zeros(6))

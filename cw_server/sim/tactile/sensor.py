@@ -3,6 +3,12 @@
 Per control step the sensor reads the gel pad's pose, the box shapes near it and the
 normal force PyBullet reports on the pad once (`read_contact`); each requested modality is
 then derived from that snapshot, so asking for depth and RGB costs one ray cast.
+
+The slip velocity in the force field is the relative displacement of each taxel over the
+last control step divided by its duration. PyBullet's instantaneous velocities after the
+last substep carry solver jitter of several mm/s in a firm grasp (measured: sums of up to
+10 N of spurious shear on a plug carried through free space); the displacement is what a
+real gel integrates.
 """
 from __future__ import annotations
 
@@ -12,6 +18,7 @@ import numpy as np
 from pybullet_utils.bullet_client import BulletClient
 
 from cw_server.sim.robot import Panda
+from cw_server.sim.world import World
 from cw_server.sim.tactile.force_field import TaxelKinematics, penalty_force_field
 from cw_server.sim.tactile.gel import BoxShape, GelSpec, box_shapes, cast_rays, link_frame
 from cw_server.sim.tactile.optics import GelOptics
@@ -31,12 +38,13 @@ class ContactSnapshot:
 class TactileSensor:
     """The sensor on one finger of `robot`."""
 
-    def __init__(self, robot: Panda, finger: str, spec: GelSpec = GelSpec()) -> None:
-        self.robot = robot
-        self.client: BulletClient = robot.client
+    def __init__(self, world: World, finger: str, spec: GelSpec = GelSpec()) -> None:
+        self.world = world
+        self.robot: Panda = world.robot
+        self.client: BulletClient = world.client
         self.finger = finger
         self.spec = spec
-        self.links = robot.fingers[finger]
+        self.links = self.robot.fingers[finger]
         self._own_links = {self.links.joint, self.links.gel, self.links.gel_camera}
         self._optics: GelOptics | None = None
 
@@ -84,21 +92,51 @@ class TactileSensor:
         gx, gy = np.meshgrid(xs, ys)
         local = np.stack([gx, gy, np.full_like(gx, self.spec.surface_distance)], axis=-1)
         points = snapshot.camera_position + local @ snapshot.camera_rotation.T
-        velocity = self._point_velocity(self.robot.body, self.links.gel, points)
+        velocity = np.zeros_like(points)
         for k, box in enumerate(snapshot.shapes):
             mask = hits.shape_index == k
             if mask.any():
-                velocity[mask] -= self._point_velocity(box.body, box.link, points[mask])
+                velocity[mask] = self._slip_velocity(points[mask], box.body, box.link)
         kinematics = TaxelKinematics(penetration=depth, normal=hits.normal, relative_velocity=velocity)
         return penalty_force_field(kinematics, snapshot.camera_rotation)
 
-    def _point_velocity(self, body: int, link: int, points: np.ndarray) -> np.ndarray:
-        """World velocity of material points rigidly attached to a link (or the base, -1)."""
-        client = self.client
-        if link == -1:
-            com = np.array(client.getBasePositionAndOrientation(body)[0])
-            linear, angular = map(np.array, client.getBaseVelocity(body))
-        else:
-            state = client.getLinkState(body, link, computeLinkVelocity=1)
-            com, linear, angular = np.array(state[0]), np.array(state[6]), np.array(state[7])
-        return linear + np.cross(angular, points - com)
+    def _slip_velocity(self, points: np.ndarray, body: int, link: int) -> np.ndarray:
+        """World-frame velocity of gel points relative to the touched link, averaged over the
+        last control step: each point's displacement in the link's frame over the step."""
+        pad_now = self.world.previous_pose(self.robot.body, self.links.gel)
+        assert pad_now is not None, "gel pads are always tracked"
+        pad_then, pad_now = pad_now, _pose(self.client, self.robot.body, self.links.gel)
+        other_now = _pose(self.client, body, link)
+        other_then = self.world.previous_pose(body, link)
+        if other_then is None:  # untracked bodies never move
+            other_then = other_now
+        in_pad = _to_frame(pad_now, points)
+        then_world = _from_frame(pad_then, in_pad)
+        displacement = _to_frame(other_now, points) - _to_frame(other_then, then_world)
+        rotation = _rotation(other_now)
+        return displacement @ rotation.T / self.world.physics.control_dt
+
+
+def _pose(client: BulletClient, body: int, link: int) -> np.ndarray:
+    if link == -1:
+        position, orientation = client.getBasePositionAndOrientation(body)
+    else:
+        position, orientation = client.getLinkState(body, link)[:2]
+    return np.concatenate([position, orientation])
+
+
+def _rotation(pose: np.ndarray) -> np.ndarray:
+    x, y, z, w = pose[3:]
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def _to_frame(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
+    return (points - pose[:3]) @ _rotation(pose)
+
+
+def _from_frame(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
+    return points @ _rotation(pose).T + pose[:3]

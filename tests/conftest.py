@@ -1,0 +1,35 @@
+"""Shared fixtures: small, seeded environments of the first task."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cw_client.modalities import FINGERS, POINTCLOUD, tactile_depth_key, tactile_force_field_key, tactile_rgb_key
+from cw_server import make_env
+
+TASK = "insertion_usb"
+TACTILE = tuple(k(f) for f in FINGERS for k in (tactile_depth_key, tactile_rgb_key, tactile_force_field_key))
+
+
+@pytest.fixture
+def tactile_env():
+    env = make_env(TASK, modalities=TACTILE, seed=0)
+    env.reset()
+    yield env
+    env.close()
+
+
+@pytest.fixture
+def pointcloud_env():
+    env = make_env(TASK, modalities=(POINTCLOUD,), seed=0)
+    env.reset()
+    yield env
+    env.close()
+
+
+def hold(env, steps: int = 1) -> dict[str, np.ndarray]:
+    """Step with zero actions; return the last observation."""
+    obs = None
+    for _ in range(steps):
+        obs, *_ = env.step(np.zeros(env.action_space.shape))
+    return obs

@@ -1,0 +1,61 @@
+"""Observation and action spaces, shapes and dtypes; only requested modalities are computed."""
+from __future__ import annotations
+
+import numpy as np
+from gymnasium.utils.env_checker import check_env
+
+from cw_client.modalities import ALL_MODALITIES, MODALITY_SPECS, POINTCLOUD, tactile_force_field_key
+from cw_server import make_env
+
+
+def test_all_six_observations_have_the_paper_shapes_and_dtypes():
+    env = make_env("insertion_usb", modalities=ALL_MODALITIES, seed=1)
+    try:
+        obs, info = env.reset()
+        assert set(obs) == set(ALL_MODALITIES)
+        for key, value in obs.items():
+            spec = MODALITY_SPECS[key]
+            assert value.shape == spec.shape, key
+            assert value.dtype == spec.dtype, key
+            assert env.observation_space[key].contains(value), key
+            assert np.all(np.isfinite(value)), key
+        assert env.action_space.shape == (6,)
+        assert set(info) >= {"object_pose", "ee_pose", "t"}
+        obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        assert info["t"] == 1 and not terminated and not truncated and reward == 0.0
+    finally:
+        env.close()
+
+
+def test_gymnasium_env_checker_passes():
+    env = make_env("insertion_usb", modalities=(tactile_force_field_key("right"),), seed=0)
+    try:
+        check_env(env, skip_render_check=True)
+    finally:
+        env.close()
+
+
+def test_pointcloud_and_force_field_world_computes_no_tactile_images(monkeypatch):
+    from cw_server.sim.tactile.sensor import TactileSensor
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("tactile depth/RGB computed although not requested")
+
+    monkeypatch.setattr(TactileSensor, "depth", forbidden)
+    monkeypatch.setattr(TactileSensor, "rgb", forbidden)
+    env = make_env("insertion_usb", modalities=(POINTCLOUD, tactile_force_field_key("right")), seed=0)
+    try:
+        obs, _ = env.reset()
+        obs, *_ = env.step(np.zeros(6))
+        assert set(obs) == {POINTCLOUD, tactile_force_field_key("right")}
+    finally:
+        env.close()
+
+
+def test_unknown_modality_is_refused():
+    import pytest
+
+    with pytest.raises(ValueError, match="unknown modalities"):
+        make_env("insertion_usb", modalities=("sonar",))
+    with pytest.raises(KeyError, match="unknown task"):
+        make_env("insertion_nothing")

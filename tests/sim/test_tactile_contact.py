@@ -1,0 +1,81 @@
+"""Tactile signals respond to real contact: grasp, grip force, and shear direction."""
+from __future__ import annotations
+
+import numpy as np
+
+from cw_client.modalities import FINGERS, tactile_depth_key, tactile_force_field_key, tactile_rgb_key
+from tests.conftest import hold
+
+
+def _move_plug_away(env) -> None:
+    env.world.client.resetBasePositionAndOrientation(env.task.plug, [0.2, 0.4, 0.3], [0, 0, 0, 1])
+
+
+def test_tactile_is_zero_with_nothing_touching_and_nonzero_in_the_grasp(tactile_env):
+    obs = hold(tactile_env)
+    for finger in FINGERS:
+        assert obs[tactile_depth_key(finger)].max() > 2e-4, finger
+        assert obs[tactile_force_field_key(finger)][..., 0].sum() > 10.0, finger
+    background = tactile_env.suite._sensors["right"].optics.background
+    assert np.abs(obs[tactile_rgb_key("right")].astype(int) - background).max() > 20
+
+    _move_plug_away(tactile_env)
+    tactile_env.world.controller.gripper_command = -1.0  # let the fingers open too
+    tactile_env.world.robot.command_gripper(0.04)
+    obs = hold(tactile_env, 2)
+    for finger in FINGERS:
+        assert not obs[tactile_depth_key(finger)].any(), finger
+        assert not obs[tactile_force_field_key(finger)].any(), finger
+        np.testing.assert_array_equal(obs[tactile_rgb_key(finger)], background)
+
+
+def _normal_sum(env, grip_force: float) -> float:
+    env.world.controller.grip_force = grip_force
+    obs = hold(env, 3)
+    return float(obs[tactile_force_field_key("right")][..., 0].sum())
+
+
+def test_normal_force_rises_with_a_harder_grip(tactile_env):
+    soft = _normal_sum(tactile_env, 15.0)
+    firm = _normal_sum(tactile_env, 40.0)
+    hard = _normal_sum(tactile_env, 80.0)
+    assert soft < firm < hard
+
+
+def _shear_along_rows(obs, finger: str) -> tuple[float, float]:
+    field = obs[tactile_force_field_key(finger)]
+    return float(field[..., 2].sum()), float(field[..., 1].sum())
+
+
+def test_pushing_onto_the_socket_top_shears_along_the_push_and_pulling_flips_it(tactile_env):
+    env, client = tactile_env, tactile_env.world.client
+    plug = env.world.object_pose()
+    # Put the socket so that the plug tip lands on a wall top instead of the hole.
+    client.resetBasePositionAndOrientation(env.task.socket, [plug[0] + 0.009, plug[1], 0.0], [0, 0, 0, 1])
+    down, up = np.array([0, 0, -1.0, 0, 0, 0]), np.array([0, 0, 1.0, 0, 0, 0])
+    push = None
+    for _ in range(8):
+        obs, *_ = env.step(down)
+        along, across = _shear_along_rows(obs, "right")
+        if abs(along) > 20.0:
+            push = (along, across, _shear_along_rows(obs, "left"))
+            break
+    assert push is not None, "no shear while pushing the plug onto the socket top"
+    along, across, (left_along, _) = push
+    assert abs(along) > 3 * abs(across), "shear must point along the push axis"
+    assert np.sign(left_along) == -np.sign(along), "the facing sensors are mirror images"
+
+    # Pin the plug where it stands (stuck on the socket) and pull the hand the other way.
+    pose = env.world.object_pose()
+    pin = client.createConstraint(env.task.plug, -1, -1, -1, client.JOINT_FIXED, [0, 0, 0], [0, 0, 0],
+                                  pose[:3].tolist(), childFrameOrientation=pose[3:].tolist())
+    client.changeConstraint(pin, maxForce=1000)
+    pull = None
+    for _ in range(4):
+        obs, *_ = env.step(up)
+        along_pull, _ = _shear_along_rows(obs, "right")
+        if abs(along_pull) > 20.0:
+            pull = along_pull
+            break
+    assert pull is not None, "no shear while pulling the stuck plug"
+    assert np.sign(pull) == -np.sign(along)
