@@ -101,13 +101,15 @@ class RayHits:
 
 def cast_rays(
     xs: np.ndarray, ys: np.ndarray, camera_position: np.ndarray, camera_rotation: np.ndarray,
-    shapes: list[BoxShape], spec: GelSpec, with_normals: bool,
+    shapes: list[BoxShape], spec: GelSpec, with_normals: bool, reach: float = np.inf,
 ) -> RayHits:
     """Cast rays along the camera z axis from every (x, y) grid cell against `shapes`.
 
     All rays share one direction and their origins form a regular grid, so each slab
     parameter is an affine function of the cell's (x, y): it is evaluated on 2-D arrays,
-    one box axis at a time, only over the pixels under the box's footprint.
+    one box axis at a time, only over the pixels under the box's footprint. Boxes lying
+    wholly farther than `reach` beyond the sensing surface are skipped: they cannot indent
+    the gel (in a grasp this drops the opposite finger and the parts behind the object).
     """
     shape = (len(ys), len(xs))
     distance = np.full(shape, np.inf)
@@ -116,6 +118,8 @@ def cast_rays(
     start_z = spec.surface_distance - spec.ray_backoff
     for k, box in enumerate(shapes):
         corners = (box.corners() - camera_position) @ camera_rotation  # in the camera frame
+        if corners[:, 2].min() - spec.surface_distance > reach:
+            continue
         cols = _index_range(xs, corners[:, 0].min(), corners[:, 0].max())
         rows = _index_range(ys, corners[:, 1].min(), corners[:, 1].max())
         if cols is None or rows is None:

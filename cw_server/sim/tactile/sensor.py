@@ -73,7 +73,7 @@ class TactileSensor:
     def _indentation(self, snapshot: ContactSnapshot, shape: tuple[int, int], with_normals: bool):
         xs, ys = self.spec.grid(shape)
         hits = cast_rays(xs, ys, snapshot.camera_position, snapshot.camera_rotation,
-                         snapshot.shapes, self.spec, with_normals)
+                         snapshot.shapes, self.spec, with_normals, reach=snapshot.push_depth)
         depth = np.clip(snapshot.push_depth - hits.distance, 0.0, self.spec.max_indentation)
         return depth, hits, xs, ys
 

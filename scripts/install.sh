@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# Install ContactWorld-PyBullet (server, client and test tools) into ./.venv.
+#
+# open3d's wheel links libusb and libgomp at import time; on Debian/Ubuntu they are
+# installed here when we are root, otherwise we say what is missing.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+missing=()
+for lib in libusb-1.0.so.0 libgomp.so.1; do
+  ldconfig -p 2>/dev/null | grep -q "$lib" || missing+=("$lib")
+done
+if [ ${#missing[@]} -gt 0 ]; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    echo "installing system libraries for open3d: ${missing[*]}"
+    apt-get update -qq && apt-get install -y -qq libusb-1.0-0 libgomp1 >/dev/null
+  else
+    echo "open3d needs ${missing[*]}: install libusb-1.0-0 and libgomp1 (e.g. sudo apt-get install libusb-1.0-0 libgomp1)" >&2
+    exit 1
+  fi
+fi
+
+python3 -m venv .venv
+.venv/bin/python -m pip install --quiet -c constraints.txt -e ".[server,dev]"
+echo "installed into .venv: $(.venv/bin/python -c 'import cw_server, pybullet, torch, open3d; print("cw_server ok, torch", torch.__version__, "open3d", open3d.__version__)' 2>/dev/null | tail -1)"
