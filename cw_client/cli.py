@@ -10,7 +10,12 @@ import json
 import sys
 
 from cw_client import __version__
+from cw_client.commands import Command, build_parser, run
 from cw_client.modalities import MODALITY_SPECS
+
+
+def _modalities_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
 
 def _modalities(args: argparse.Namespace) -> int:
@@ -23,19 +28,13 @@ def _modalities(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="cw", description="ContactWorld-PyBullet client")
-    parser.add_argument("--version", action="version", version=f"cw {__version__}")
-    commands = parser.add_subparsers(dest="command", required=True)
-    modalities = commands.add_parser("modalities", help="list observation keys with shape and dtype")
-    modalities.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    modalities.set_defaults(run=_modalities)
-    return parser
+COMMANDS = {
+    "modalities": Command("list observation keys with shape and dtype", _modalities_arguments, _modalities),
+}
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    return args.run(args)
+    return run(build_parser("cw", "ContactWorld-PyBullet client", __version__, COMMANDS), argv)
 
 
 if __name__ == "__main__":

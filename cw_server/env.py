@@ -13,7 +13,7 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from cw_client.modalities import MODALITY_SPECS, POINTCLOUD
+from cw_client.modalities import MODALITY_SPECS
 from cw_server.sim.controller import validate_action
 from cw_server.sim.observations import ObservationSuite
 from cw_server.sim.physics import PhysicsConfig
@@ -30,9 +30,7 @@ def _observation_space(modalities: tuple[str, ...]) -> spaces.Dict:
         spec = MODALITY_SPECS[key]
         if spec.dtype == np.uint8:
             boxes[key] = spaces.Box(0, 255, spec.shape, np.uint8)
-        elif key == POINTCLOUD:
-            boxes[key] = spaces.Box(-np.inf, np.inf, spec.shape, np.float32)
-        else:
+        else:  # metres and newtons: unbounded by construction
             boxes[key] = spaces.Box(-np.inf, np.inf, spec.shape, np.float32)
     return spaces.Dict(boxes)
 

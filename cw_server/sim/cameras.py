@@ -63,7 +63,7 @@ def render(client: BulletClient, spec: CameraSpec, pose: CameraPose, with_depth:
                        view=np.asarray(view), projection=np.asarray(projection))
 
 
-FRONT_POSE = CameraPose(eye=(0.85, 0.22, 0.22), target=(0.5, 0.0, 0.05), up=(0.0, 0.0, 1.0))
+FRONT_POSE = CameraPose(eye=(0.95, 0.15, 0.16), target=(0.5, 0.0, 0.05), up=(0.0, 0.0, 1.0))
 
 
 def wrist_pose(hand_position: np.ndarray, hand_rotation: np.ndarray) -> CameraPose:

@@ -15,6 +15,7 @@ import numpy as np
 from pybullet_utils.bullet_client import BulletClient
 
 from cw_server.sim.controller import CartesianController
+from cw_server.sim.frames import frame_pose
 from cw_server.sim.physics import PhysicsConfig, configure, connect
 from cw_server.sim.robot import Panda
 from cw_server.sim.shapes import Box, create_box_body
@@ -69,13 +70,7 @@ class World:
         return gels + [(body, -1) for body in self.scene.posed_bodies]
 
     def tracked_poses(self) -> np.ndarray:
-        poses = []
-        for body, link in self.tracked_frames():
-            if link == -1:
-                poses.append(pose_array(*self.client.getBasePositionAndOrientation(body)))
-            else:
-                poses.append(pose_array(*self.client.getLinkState(body, link)[:2]))
-        return np.array(poses)
+        return np.array([frame_pose(self.client, body, link) for body, link in self.tracked_frames()])
 
     def previous_pose(self, body: int, link: int) -> np.ndarray | None:
         """Pose of a tracked frame at the start of the last control step (None if untracked,
@@ -99,7 +94,7 @@ class World:
             self.client.stepSimulation()
 
     def object_pose(self) -> np.ndarray:
-        return pose_array(*self.client.getBasePositionAndOrientation(self.scene.object_body))
+        return frame_pose(self.client, self.scene.object_body)
 
     def ee_pose(self) -> np.ndarray:
         return pose_array(*self.robot.ee_pose())
@@ -111,7 +106,7 @@ class World:
         return SimState(
             robot_positions=np.array([j[0] for j in joints]),
             robot_velocities=np.array([j[1] for j in joints]),
-            body_poses=np.array([pose_array(*client.getBasePositionAndOrientation(b)) for b in bodies]).reshape(-1, 7),
+            body_poses=np.array([frame_pose(client, b) for b in bodies]).reshape(-1, 7),
             body_velocities=np.array([np.concatenate(client.getBaseVelocity(b)) for b in bodies]).reshape(-1, 6),
             task_state=np.asarray(self.scene.read_task_state(), dtype=float),
             target_pose=pose_array(self.controller.target_position, self.controller.target_orientation),

@@ -16,6 +16,7 @@ import numpy as np
 from pybullet_utils.bullet_client import BulletClient
 
 from cw_client.modalities import FORCE_FIELD_SHAPE, TACTILE_IMAGE_SHAPE
+from cw_server.sim.frames import frame_pose, rotation_matrix
 
 
 @dataclass(frozen=True)
@@ -64,19 +65,11 @@ class BoxShape:
         return self.center + (signs * self.half_extents) @ self.rotation.T
 
 
-def link_frame(client: BulletClient, body: int, link: int) -> tuple[np.ndarray, np.ndarray]:
-    """World position and rotation matrix of a link's inertial frame (-1: the base)."""
-    if link == -1:
-        position, orientation = client.getBasePositionAndOrientation(body)
-    else:
-        position, orientation = client.getLinkState(body, link)[:2]
-    return np.array(position), np.array(client.getMatrixFromQuaternion(orientation)).reshape(3, 3)
-
-
 def box_shapes(client: BulletClient, body: int, link: int) -> list[BoxShape]:
     """The box collision shapes of one link; other shape types carry no tactile signal."""
     shapes = []
-    position, rotation = link_frame(client, body, link)
+    pose = frame_pose(client, body, link)
+    position, rotation = pose[:3], rotation_matrix(pose)
     for shape in client.getCollisionShapeData(body, link):
         if shape[2] != client.GEOM_BOX:
             continue

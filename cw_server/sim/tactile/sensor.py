@@ -17,10 +17,11 @@ from dataclasses import dataclass
 import numpy as np
 from pybullet_utils.bullet_client import BulletClient
 
+from cw_server.sim.frames import frame_pose, from_frame, rotation_matrix, to_frame
 from cw_server.sim.robot import Panda
 from cw_server.sim.world import World
 from cw_server.sim.tactile.force_field import TaxelKinematics, penalty_force_field
-from cw_server.sim.tactile.gel import BoxShape, GelSpec, box_shapes, cast_rays, link_frame
+from cw_server.sim.tactile.gel import BoxShape, GelSpec, box_shapes, cast_rays
 from cw_server.sim.tactile.optics import GelOptics
 
 AABB_MARGIN = 0.004  # m around the pad when looking for shapes that may touch it
@@ -57,7 +58,8 @@ class TactileSensor:
 
     def read_contact(self) -> ContactSnapshot:
         client, body = self.client, self.robot.body
-        camera_position, camera_rotation = link_frame(client, body, self.links.gel_camera)
+        camera = frame_pose(client, body, self.links.gel_camera)
+        camera_position, camera_rotation = camera[:3], rotation_matrix(camera)
         low, high = client.getAABB(body, self.links.gel)
         overlapping = client.getOverlappingObjects(
             np.array(low) - AABB_MARGIN, np.array(high) + AABB_MARGIN) or []
@@ -105,38 +107,12 @@ class TactileSensor:
         last control step: each point's displacement in the link's frame over the step."""
         pad_now = self.world.previous_pose(self.robot.body, self.links.gel)
         assert pad_now is not None, "gel pads are always tracked"
-        pad_then, pad_now = pad_now, _pose(self.client, self.robot.body, self.links.gel)
-        other_now = _pose(self.client, body, link)
+        pad_then, pad_now = pad_now, frame_pose(self.client, self.robot.body, self.links.gel)
+        other_now = frame_pose(self.client, body, link)
         other_then = self.world.previous_pose(body, link)
         if other_then is None:  # untracked bodies never move
             other_then = other_now
-        in_pad = _to_frame(pad_now, points)
-        then_world = _from_frame(pad_then, in_pad)
-        displacement = _to_frame(other_now, points) - _to_frame(other_then, then_world)
-        rotation = _rotation(other_now)
-        return displacement @ rotation.T / self.world.physics.control_dt
+        then_world = from_frame(pad_then, to_frame(pad_now, points))
+        displacement = to_frame(other_now, points) - to_frame(other_then, then_world)
+        return displacement @ rotation_matrix(other_now).T / self.world.physics.control_dt
 
-
-def _pose(client: BulletClient, body: int, link: int) -> np.ndarray:
-    if link == -1:
-        position, orientation = client.getBasePositionAndOrientation(body)
-    else:
-        position, orientation = client.getLinkState(body, link)[:2]
-    return np.concatenate([position, orientation])
-
-
-def _rotation(pose: np.ndarray) -> np.ndarray:
-    x, y, z, w = pose[3:]
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
-
-
-def _to_frame(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
-    return (points - pose[:3]) @ _rotation(pose)
-
-
-def _from_frame(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
-    return points @ _rotation(pose).T + pose[:3]

@@ -1,0 +1,40 @@
+"""Poses of bodies and links as 7-vectors (xyz + xyzw) and the transforms between frames.
+
+One definition for the whole simulator: a link's pose is its inertial frame (what
+`getLinkState` reports first and what collision-shape offsets are relative to), the base's
+is `getBasePositionAndOrientation`.
+"""
+from __future__ import annotations
+
+import numpy as np
+from pybullet_utils.bullet_client import BulletClient
+
+BASE = -1
+
+
+def frame_pose(client: BulletClient, body: int, link: int = BASE) -> np.ndarray:
+    if link == BASE:
+        position, orientation = client.getBasePositionAndOrientation(body)
+    else:
+        position, orientation = client.getLinkState(body, link)[:2]
+    return np.concatenate([position, orientation]).astype(float)
+
+
+def rotation_matrix(pose: np.ndarray) -> np.ndarray:
+    """3x3 rotation of a 7-vector pose's xyzw quaternion."""
+    x, y, z, w = pose[3:7]
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def to_frame(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """World points (N, 3) expressed in the frame `pose`."""
+    return (points - pose[:3]) @ rotation_matrix(pose)
+
+
+def from_frame(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Points (N, 3) given in the frame `pose`, expressed in the world."""
+    return points @ rotation_matrix(pose).T + pose[:3]
