@@ -21,7 +21,7 @@ class SimState:
     task_state: np.ndarray  # (T,) task-defined: articulated joints, constraint engagement
     target_pose: np.ndarray  # (7,) controller target xyz + xyzw
     gripper_command: np.ndarray  # (1,)
-    # Poses (K, 7) of the tracked frames (both gel pads, then the posed bodies) at the start
+    # Poses (K, 7) of the tracked frames (both gel pads, then the posed bodies' links) at the start
     # of the last control step: the tactile shear is computed from the relative motion
     # over that step, so a restored state renders the same force field as the original.
     motion_reference: np.ndarray

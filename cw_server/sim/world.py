@@ -65,9 +65,13 @@ class World:
         self.motion_reference = self.tracked_poses()
 
     def tracked_frames(self) -> list[tuple[int, int]]:
-        """(body, link) of the frames whose motion over a control step the sensors use."""
-        gels = [(self.robot.body, finger.gel) for finger in self.robot.fingers.values()]
-        return gels + [(body, -1) for body in self.scene.posed_bodies]
+        """(body, link) of the frames whose motion over a control step the sensors use: the
+        gel pads, and the base and every link of each posed body (a nut turning on its
+        thread is a link)."""
+        frames = [(self.robot.body, finger.gel) for finger in self.robot.fingers.values()]
+        for body in self.scene.posed_bodies:
+            frames += [(body, link) for link in range(-1, self.client.getNumJoints(body))]
+        return frames
 
     def tracked_poses(self) -> np.ndarray:
         return np.array([frame_pose(self.client, body, link) for body, link in self.tracked_frames()])

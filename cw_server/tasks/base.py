@@ -34,3 +34,10 @@ class Task(ABC):
     @abstractmethod
     def initialise(self, world: World, rng: np.random.Generator) -> None:
         """Randomise the freshly built world and bring it to the episode's first state."""
+
+    @abstractmethod
+    def completed(self, world: World) -> bool:
+        """Whether the task's physical goal is reached (plug seated, part removed, ...).
+
+        This ends a demonstration; benchmark scoring uses the goal-pose criterion in
+        `cw_server.tasks.success` instead."""

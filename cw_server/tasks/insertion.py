@@ -92,3 +92,27 @@ class InsertionTask(Task):
         world.controller.gripper_command = GRIP_CLOSED
         for _ in range(SETTLE_STEPS):
             world.step(np.zeros(6))
+
+    def completed(self, world: World) -> bool:
+        """Seated: the tip within 1 mm of the socket floor and centred within the clearance."""
+        client, g = world.client, self.geometry
+        plug = world.object_pose()
+        socket = np.array(client.getBasePositionAndOrientation(self.socket)[0])
+        tip_bottom = plug[2] - g.tip_size[2] / 2
+        centred = np.all(np.abs(plug[:2] - socket[:2]) <= g.clearance)
+        return bool(tip_bottom - socket[2] < 0.001 and centred)
+
+
+INSERTION_RANDOMISATION = "plug rotation +-10 deg + socket position +-0.05 m"
+
+
+def _insertion_usb() -> Task:
+    spec = TaskSpec("insertion_usb", "insertion", action_dim=6, max_episode_steps=150,
+                    randomisation=INSERTION_RANDOMISATION, paper_demos=201)
+    # USB-A: 12.0 x 4.5 mm tongue in a 12.6 x 5.1 mm receptacle (0.3 mm per side).
+    geometry = InsertionGeometry(tip_size=(0.012, 0.0045, 0.012), body_size=(0.016, 0.008, 0.02),
+                                 clearance=0.0006, socket_depth=0.012)
+    return InsertionTask(spec, geometry)
+
+
+FACTORIES = {"insertion_usb": _insertion_usb}

@@ -31,6 +31,9 @@ class InsertionExpert:
         self.task = task
         self.gain = gain
 
+    def reset(self, world: World, rng: np.random.Generator) -> None:
+        """Stateless: every action is computed from the current poses."""
+
     def act(self, world: World) -> np.ndarray:
         client, geometry = world.client, self.task.geometry
         plug_position, plug_orientation = map(np.array, client.getBasePositionAndOrientation(self.task.plug))
@@ -51,3 +54,6 @@ class InsertionExpert:
             else:
                 action[2] = (hover_z - tip_bottom) / TRANSLATION_PER_UNIT
         return np.clip(self.gain * action, -1.0, 1.0)
+
+
+EXPERTS = {task_id: InsertionExpert for task_id in ("insertion_usb", "insertion_peg", "insertion_power")}

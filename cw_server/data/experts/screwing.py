@@ -1,0 +1,4 @@
+"""Scripted screwing experts (privileged state). Being written: see issue 3."""
+from __future__ import annotations
+
+EXPERTS: dict = {}

@@ -1,0 +1,4 @@
+"""exploration tasks. Being written: see issue 3."""
+from __future__ import annotations
+
+FACTORIES: dict = {}
