@@ -51,6 +51,7 @@ def _physics(config: PhysicsConfig, episodes: int) -> dict[str, float]:
                 env.step(np.zeros(6))
                 hold_times.append(time.perf_counter() - start)
             expert = InsertionExpert(task)
+            expert.reset(world, np.random.default_rng(episode))
             grasp = world.ee_pose()[2] - world.object_pose()[2]
             episode_slip = 0.0
             for _ in range(60):
@@ -84,6 +85,7 @@ def _push_without_aligning(env, seed: int) -> tuple[bool, bool]:
     world, task = env.world, env.task
     tilt = np.degrees(2 * np.arccos(min(1.0, abs(world.object_pose()[6]))))
     expert = InsertionExpert(task)
+    expert.reset(world, np.random.default_rng(seed))
     for _ in range(40):
         action = expert.act(world)
         action[3:] = 0.0
@@ -111,6 +113,7 @@ def _observations(repeats: int) -> list[tuple[str, float, float | None]]:
     env.reset()
     world = env.world
     expert = InsertionExpert(env.task)
+    expert.reset(world, np.random.default_rng(0))
     for _ in range(12):  # part-way into the socket: both fingers and the socket in contact
         env.step(expert.act(world))
     client, light = world.client, world.scene.light_color

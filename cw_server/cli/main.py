@@ -5,10 +5,11 @@ import sys
 
 from cw_client import __version__
 from cw_client.commands import Command, build_parser, run
-from cw_server.cli import render
+from cw_server.cli import collect, render
 
 COMMANDS = {
     "render": Command("write a PNG per observation and a contact sheet", render.add_arguments, render.run),
+    "collect": Command("record expert demonstrations into a resumable zarr dataset", collect.add_arguments, collect.run),
 }
 
 

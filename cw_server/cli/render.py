@@ -31,6 +31,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         env.reset()
         expert = InsertionExpert(env.task)
+        expert.reset(env.world, np.random.default_rng(args.seed))
         geometry = env.task.geometry
         socket_top = geometry.socket_depth
         goal_tip = socket_top - args.depth * geometry.socket_depth

@@ -16,10 +16,11 @@ RGBA = tuple[float, float, float, float]
 
 @dataclass(frozen=True)
 class Box:
-    """An axis-aligned box in the body frame: full extents and centre."""
+    """A box in the body frame: full extents, centre and (xyzw) orientation."""
 
     size: Vec3
     center: Vec3 = (0.0, 0.0, 0.0)
+    orientation: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
 
 
 def create_box_body(
@@ -34,12 +35,14 @@ def create_box_body(
     """Create a (static when mass is 0) body made of `boxes`; returns its body id."""
     half_extents = [[s / 2.0 for s in box.size] for box in boxes]
     centers = [list(box.center) for box in boxes]
+    orientations = [list(box.orientation) for box in boxes]
     collision = client.createCollisionShapeArray(
         shapeTypes=[client.GEOM_BOX] * len(boxes), halfExtents=half_extents, collisionFramePositions=centers,
+        collisionFrameOrientations=orientations,
     )
     visual = client.createVisualShapeArray(
         shapeTypes=[client.GEOM_BOX] * len(boxes), halfExtents=half_extents, visualFramePositions=centers,
-        rgbaColors=[list(rgba)] * len(boxes),
+        visualFrameOrientations=orientations, rgbaColors=[list(rgba)] * len(boxes),
     )
     body = client.createMultiBody(
         baseMass=mass, baseCollisionShapeIndex=collision, baseVisualShapeIndex=visual,

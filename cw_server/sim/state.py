@@ -25,6 +25,7 @@ class SimState:
     # of the last control step: the tactile shear is computed from the relative motion
     # over that step, so a restored state renders the same force field as the original.
     motion_reference: np.ndarray
+    pad_forces: np.ndarray  # (2,) normal force on each gel pad after the last step (N)
     # Derived readings, ignored on restore: they let a stored state be scored without
     # forward kinematics (goal poses of benchmark pairs come straight from here).
     object_pose: np.ndarray  # (7,) manipulated object xyz + xyzw

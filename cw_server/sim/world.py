@@ -34,6 +34,8 @@ class Scene:
     light_color: tuple[float, float, float] = (1.0, 1.0, 1.0)
     read_task_state: Callable[[], np.ndarray] = field(default=lambda: np.zeros(0))
     write_task_state: Callable[[np.ndarray], None] = field(default=lambda values: None)
+    before_step: Callable[[], None] = field(default=lambda: None)  # task physics once per control step
+    object_link: int = -1  # the object is this link of object_body (-1: its base)
 
 
 class SceneBuilder(Protocol):
@@ -63,6 +65,7 @@ class World:
         self.scene = self._build_scene(client)
         self.controller = CartesianController(self.robot)
         self.motion_reference = self.tracked_poses()
+        self.pad_forces = np.zeros(len(self.robot.fingers))
 
     def tracked_frames(self) -> list[tuple[int, int]]:
         """(body, link) of the frames whose motion over a control step the sensors use: the
@@ -87,6 +90,7 @@ class World:
     def step(self, action: np.ndarray) -> None:
         """Apply a validated action and advance one control step."""
         self.motion_reference = self.tracked_poses()
+        self.scene.before_step()
         self.controller.apply(action)
         self.advance()
 
@@ -96,9 +100,24 @@ class World:
         # read afterwards are then those of the last substep, not divided by the substeps.
         for _ in range(self.physics.substeps):
             self.client.stepSimulation()
+        self.pad_forces = self._measure_pad_forces()
+
+    def _measure_pad_forces(self) -> np.ndarray:
+        """Normal force (N) PyBullet's solver applied on each gel pad in the last substep.
+
+        Kept as state: contact forces exist only after a solver step, so a restored world
+        would otherwise read zero until it is stepped."""
+        body = self.robot.body
+        return np.array([
+            sum(c[9] for c in self.client.getContactPoints(bodyA=body, linkIndexA=finger.gel))
+            for finger in self.robot.fingers.values()
+        ])
+
+    def pad_force(self, finger: str) -> float:
+        return float(self.pad_forces[list(self.robot.fingers).index(finger)])
 
     def object_pose(self) -> np.ndarray:
-        return frame_pose(self.client, self.scene.object_body)
+        return frame_pose(self.client, self.scene.object_body, self.scene.object_link)
 
     def ee_pose(self) -> np.ndarray:
         return pose_array(*self.robot.ee_pose())
@@ -116,6 +135,7 @@ class World:
             target_pose=pose_array(self.controller.target_position, self.controller.target_orientation),
             gripper_command=np.array([self.controller.gripper_command]),
             motion_reference=self.motion_reference.copy(),
+            pad_forces=self.pad_forces.copy(),
             object_pose=self.object_pose(),
             ee_pose=self.ee_pose(),
         )
@@ -135,6 +155,7 @@ class World:
         self.scene.write_task_state(state.task_state)
         self.controller.set_target(state.target_pose[:3], state.target_pose[3:], float(state.gripper_command[0]))
         self.motion_reference = np.array(state.motion_reference, dtype=float).copy()
+        self.pad_forces = np.array(state.pad_forces, dtype=float).copy()
 
     def close(self) -> None:
         if self.client.isConnected():

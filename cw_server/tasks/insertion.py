@@ -1,9 +1,10 @@
 """Insertion: a plug held in the gripper above a socket with a sub-millimetre fit.
 
-The socket is four box walls around a rectangular hole (primitive geometry keeps the
-clearance exact); the plug is a grasped body box with a narrower tip box below it. A plug
-tilted in the grasp by more than the clearance allows jams on the socket rim, so the
-robot has to align before it pushes, as the paper's insertion tasks demand.
+The socket is a block of boxes around one rectangular hole per prong (primitive geometry
+keeps the clearance exact), each hole with a 45-degree lead-in; the plug is a grasped body
+box with its prongs below it. A plug tilted in the grasp is wider than its hole and jams
+on the rim, so the robot has to align before it pushes, as the paper's insertion tasks
+demand.
 """
 from __future__ import annotations
 
@@ -12,43 +13,77 @@ from dataclasses import dataclass
 import numpy as np
 from pybullet_utils.bullet_client import BulletClient
 
+from cw_server.sim.robot import FINGERTIP_BELOW_EE
 from cw_server.sim.shapes import Box, create_box_body
 from cw_server.sim.world import TABLE_TOP_Z, Scene, World
 from cw_server.tasks.base import Task, TaskSpec
 
 GRIP_CLOSED = 1.0
+FINGERTIP_CLEARANCE = 0.0015  # m between the fingertips and the plug body's lower face
 SETTLE_STEPS = 3  # control steps for the fingers to close on the plug before the episode
+LEAD_IN_PLATE = 0.002  # m thickness of the boxes that form each hole's lead-in
 
 
 @dataclass(frozen=True)
 class InsertionGeometry:
-    tip_size: tuple[float, float, float]  # x, y, z of the inserted part (m)
+    tip_size: tuple[float, float, float]  # x, y, z of each inserted prong (m)
     body_size: tuple[float, float, float]  # x, y (= grasp thickness), z of the grasped part
-    clearance: float  # total clearance per axis (m): hole = tip + clearance
+    clearance: float  # total clearance per axis (m): hole = prong + clearance
     socket_depth: float
-    wall_thickness: float = 0.006
+    tip_centres: tuple[tuple[float, float], ...] = ((0.0, 0.0),)  # prong x, y in the plug frame
+    wall_thickness: float = 0.006  # m of socket material around the holes
+    chamfer: float = 0.0015  # m of 45-degree lead-in around each hole's mouth
     plug_mass: float = 0.03
 
-    def socket_walls(self) -> list[Box]:
-        hole_x = self.tip_size[0] + self.clearance
-        hole_y = self.tip_size[1] + self.clearance
-        w, d = self.wall_thickness, self.socket_depth
-        return [
-            Box((hole_x + 2 * w, w, d), (0.0, (hole_y + w) / 2, d / 2)),
-            Box((hole_x + 2 * w, w, d), (0.0, -(hole_y + w) / 2, d / 2)),
-            Box((w, hole_y, d), ((hole_x + w) / 2, 0.0, d / 2)),
-            Box((w, hole_y, d), (-(hole_x + w) / 2, 0.0, d / 2)),
-        ]
+    @property
+    def hole(self) -> tuple[float, float]:
+        return self.tip_size[0] + self.clearance, self.tip_size[1] + self.clearance
+
+    def socket_boxes(self) -> list[Box]:
+        """The socket block with its holes, each topped by a 45-degree lead-in.
+
+        Real receptacles have a chamfered mouth; without one, a plug a fraction of a
+        millimetre off-centre lands on the rim instead of sliding in. The lead-in only
+        corrects position: a plug tilted in the grasp is still wider than its hole and jams.
+        """
+        hole_x, hole_y = self.hole
+        holes = [(cx - hole_x / 2, cx + hole_x / 2, cy - hole_y / 2, cy + hole_y / 2) for cx, cy in self.tip_centres]
+        w = self.wall_thickness
+        outer = (min(h[0] for h in holes) - w, max(h[1] for h in holes) + w,
+                 min(h[2] for h in holes) - w, max(h[3] for h in holes) + w)
+        base = self.socket_depth - self.chamfer
+        boxes = _block_with_holes(outer, holes, base)
+        if self.chamfer > 0:
+            for cx, cy in self.tip_centres:
+                boxes += self._lead_in(cx, cy, hole_x, hole_y, base)
+        return boxes
+
+    def _lead_in(self, cx: float, cy: float, hole_x: float, hole_y: float, base: float) -> list[Box]:
+        c, t = self.chamfer, LEAD_IN_PLATE
+        diagonal, inward = c * np.sqrt(2.0), t / 2 / np.sqrt(2.0)
+        s45, c45 = np.sin(np.pi / 8), np.cos(np.pi / 8)  # a 45-degree rotation as a quaternion
+        z = base + c / 2 - inward
+        plates = []
+        for sign in (1.0, -1.0):
+            # Plate faces run from the hole edge at `base` to c outwards at the top; each
+            # plate's thickness lies behind its face (inside the socket).
+            y = cy + sign * (hole_y / 2 + c / 2 + inward)
+            plates.append(Box((hole_x + 2 * c, diagonal, t), (cx, y, z), (sign * s45, 0.0, 0.0, c45)))
+            x = cx + sign * (hole_x / 2 + c / 2 + inward)
+            plates.append(Box((diagonal, hole_y + 2 * c, t), (x, cy, z), (0.0, -sign * s45, 0.0, c45)))
+        return plates
 
     def plug_boxes(self) -> list[Box]:
-        """Plug frame at the tip's centre; the body sits on top of the tip."""
+        """Plug frame at the prongs' centre height; the body sits on top of the prongs."""
         tip_half, body_half = self.tip_size[2] / 2, self.body_size[2] / 2
-        return [Box(self.tip_size), Box(self.body_size, (0.0, 0.0, tip_half + body_half))]
+        prongs = [Box(self.tip_size, (cx, cy, 0.0)) for cx, cy in self.tip_centres]
+        return prongs + [Box(self.body_size, (0.0, 0.0, tip_half + body_half))]
 
     @property
     def grasp_offset(self) -> float:
-        """Height of the grasp point (body centre) above the plug frame."""
-        return self.tip_size[2] / 2 + self.body_size[2] / 2
+        """Height of the grasp point above the plug frame: high enough on the body that the
+        fingertips stay 1.5 mm above the tip's root, clear of the socket when seated."""
+        return self.tip_size[2] / 2 + FINGERTIP_BELOW_EE + FINGERTIP_CLEARANCE
 
 
 @dataclass(frozen=True)
@@ -68,7 +103,7 @@ class InsertionTask(Task):
 
     def build_scene(self, client: BulletClient) -> Scene:
         nominal = self.randomisation.socket_nominal
-        self.socket = create_box_body(client, self.geometry.socket_walls(), (nominal[0], nominal[1], TABLE_TOP_Z),
+        self.socket = create_box_body(client, self.geometry.socket_boxes(), (nominal[0], nominal[1], TABLE_TOP_Z),
                                       rgba=(0.25, 0.27, 0.3, 1.0), friction=0.3)
         self.plug = create_box_body(client, self.geometry.plug_boxes(), (nominal[0], nominal[1], 0.3),
                                     mass=self.geometry.plug_mass, rgba=(0.85, 0.85, 0.88, 1.0), friction=0.8)
@@ -103,16 +138,41 @@ class InsertionTask(Task):
         return bool(tip_bottom - socket[2] < 0.001 and centred)
 
 
+def _block_with_holes(outer: tuple[float, float, float, float], holes: list[tuple[float, float, float, float]],
+                      height: float) -> list[Box]:
+    """Boxes filling the rectangle `outer` (x0, x1, y0, y1) minus the rectangular `holes`,
+    from z = 0 to `height`: the x extent is cut at every hole edge, and each strip gets one
+    box per y interval that no hole covers."""
+    xs = sorted({outer[0], outer[1], *(h[0] for h in holes), *(h[1] for h in holes)})
+    boxes = []
+    for x0, x1 in zip(xs[:-1], xs[1:]):
+        covering = sorted((h[2], h[3]) for h in holes if h[0] <= x0 and h[1] >= x1)
+        y = outer[2]
+        for y0, y1 in covering + [(outer[3], outer[3])]:
+            if y0 > y:
+                boxes.append(Box((x1 - x0, y0 - y, height), ((x0 + x1) / 2, (y + y0) / 2, height / 2)))
+            y = max(y, y1)
+    return boxes
+
+
 INSERTION_RANDOMISATION = "plug rotation +-10 deg + socket position +-0.05 m"
 
 
-def _insertion_usb() -> Task:
-    spec = TaskSpec("insertion_usb", "insertion", action_dim=6, max_episode_steps=150,
-                    randomisation=INSERTION_RANDOMISATION, paper_demos=201)
-    # USB-A: 12.0 x 4.5 mm tongue in a 12.6 x 5.1 mm receptacle (0.3 mm per side).
-    geometry = InsertionGeometry(tip_size=(0.012, 0.0045, 0.012), body_size=(0.016, 0.008, 0.02),
-                                 clearance=0.0006, socket_depth=0.012)
+def _insertion(task_id: str, paper_demos: int, geometry: InsertionGeometry) -> Task:
+    spec = TaskSpec(task_id, "insertion", action_dim=6, max_episode_steps=150,
+                    randomisation=INSERTION_RANDOMISATION, paper_demos=paper_demos)
     return InsertionTask(spec, geometry)
 
 
-FACTORIES = {"insertion_usb": _insertion_usb}
+FACTORIES = {
+    # USB-A: 12.0 x 4.5 mm tongue in a 12.6 x 5.1 mm receptacle (0.3 mm per side).
+    "insertion_usb": lambda: _insertion("insertion_usb", 201, InsertionGeometry(
+        tip_size=(0.012, 0.0045, 0.012), body_size=(0.016, 0.008, 0.02), clearance=0.0006, socket_depth=0.012)),
+    # A 10 mm square peg, 20 mm deep, in a hole 1 mm wider (0.5 mm per side).
+    "insertion_peg": lambda: _insertion("insertion_peg", 153, InsertionGeometry(
+        tip_size=(0.010, 0.010, 0.020), body_size=(0.016, 0.012, 0.022), clearance=0.001, socket_depth=0.02)),
+    # A two-blade mains plug (NEMA 1 blades, 6.3 x 1.5 mm, 12.7 mm apart) in 0.8 mm wider slots.
+    "insertion_power": lambda: _insertion("insertion_power", 201, InsertionGeometry(
+        tip_size=(0.0063, 0.0015, 0.016), body_size=(0.03, 0.014, 0.025), clearance=0.0008, socket_depth=0.016,
+        tip_centres=((-0.00635, 0.0), (0.00635, 0.0)), plug_mass=0.05)),
+}

@@ -90,7 +90,21 @@ def test_a_restored_state_reads_back_equal():
         env.set_state(state)
         restored = env.get_state()
         for name in ("robot_positions", "robot_velocities", "body_poses", "body_velocities", "target_pose",
-                     "gripper_command", "motion_reference"):
+                     "gripper_command", "motion_reference", "pad_forces"):
             np.testing.assert_allclose(getattr(restored, name), getattr(state, name), atol=1e-9, err_msg=name)
+    finally:
+        env.close()
+
+
+def test_a_restored_state_renders_the_observation_it_was_taken_with():
+    env = make_env("insertion_usb", modalities=MODALITIES, seed=0)
+    try:
+        env.reset(seed=3)
+        for action in ACTIONS[:3]:
+            obs, *_ = env.step(action)
+        state = env.get_state()
+        restored, _ = env.reset(options={"state": state})
+        for key in MODALITIES:
+            np.testing.assert_array_equal(restored[key], obs[key], err_msg=key)
     finally:
         env.close()

@@ -1,10 +1,16 @@
 """Tactile signals respond to real contact: grasp, grip force, and shear direction."""
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
+import pytest
 
 from cw_client.modalities import FINGERS, tactile_depth_key, tactile_force_field_key, tactile_rgb_key
-from tests.conftest import hold
+from cw_server.env import ContactWorldEnv
+from cw_server.tasks.insertion import InsertionTask
+from cw_server.tasks.registry import make_task
+from tests.conftest import TACTILE, hold
 
 
 def _move_plug_away(env) -> None:
@@ -47,11 +53,23 @@ def _shear_along_rows(obs, finger: str) -> tuple[float, float]:
     return float(field[..., 2].sum()), float(field[..., 1].sum())
 
 
-def test_pushing_onto_the_socket_top_shears_along_the_push_and_pulling_flips_it(tactile_env):
-    env, client = tactile_env, tactile_env.world.client
-    plug = env.world.object_pose()
-    # Put the socket so that the plug tip lands on a wall top instead of the hole.
-    client.resetBasePositionAndOrientation(env.task.socket, [plug[0] + 0.009, plug[1], 0.0], [0, 0, 0, 1])
+@pytest.fixture
+def upright_plug_env():
+    """USB insertion with the plug held straight, so that a push lands flat."""
+    base = make_task("insertion_usb")
+    task = InsertionTask(base.spec, base.geometry, replace(base.randomisation, plug_rotation_deg=0.0))
+    env = ContactWorldEnv(task, TACTILE, seed=0)
+    env.reset()
+    yield env
+    env.close()
+
+
+def test_pushing_onto_the_socket_top_shears_along_the_push_and_pulling_flips_it(upright_plug_env):
+    env, client = upright_plug_env, upright_plug_env.world.client
+    plug, geometry = env.world.object_pose(), env.task.geometry
+    # Put the socket so that the plug tip lands on the flat top beside the hole's lead-in.
+    beside = geometry.hole[1] / 2 + geometry.chamfer + geometry.tip_size[1] / 2
+    client.resetBasePositionAndOrientation(env.task.socket, [plug[0], plug[1] + beside, 0.0], [0, 0, 0, 1])
     down, up = np.array([0, 0, -1.0, 0, 0, 0]), np.array([0, 0, 1.0, 0, 0, 0])
     push = None
     for _ in range(8):

@@ -25,7 +25,9 @@ class NoisyExpert:
     """Ornstein-Uhlenbeck noise on the pose part of the action; the gripper stays clean.
 
     `scale` is the stationary standard deviation in action units (0.1 = 1 mm / 5 mrad per
-    step); `correlation` in [0, 1) how much of the previous noise is kept each step.
+    step) during full-speed motion; `correlation` in [0, 1) how much of the previous noise
+    is kept each step. Like an operator who steadies the hand for fine work, the noise
+    shrinks with the expert's own command: to 30 % of `scale` when the expert holds still.
     """
 
     def __init__(self, expert: Expert, scale: float = 0.1, correlation: float = 0.8) -> None:
@@ -44,5 +46,6 @@ class NoisyExpert:
         action = np.array(self.expert.act(world), dtype=float)
         innovation = self.scale * np.sqrt(1.0 - self.correlation**2)
         self._noise = self.correlation * self._noise + innovation * self._rng.standard_normal(6)
-        action[:6] += self._noise
+        effort = min(1.0, float(np.abs(action[:6]).max()))
+        action[:6] += self._noise * (0.3 + 0.7 * effort)
         return np.clip(action, -1.0, 1.0)

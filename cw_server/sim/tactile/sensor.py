@@ -33,7 +33,7 @@ class ContactSnapshot:
     camera_rotation: np.ndarray
     shapes: list[BoxShape]
     push_depth: float  # m, TACTO-style gel deformation from the measured normal force
-    normal_force: float  # N, summed over PyBullet's contacts on the pad
+    normal_force: float  # N, summed over PyBullet's contacts on the pad after the last step
 
 
 class TactileSensor:
@@ -68,7 +68,7 @@ class TactileSensor:
             if other_body == body and other_link in self._own_links:
                 continue
             shapes.extend(box_shapes(client, other_body, other_link))
-        normal_force = sum(c[9] for c in client.getContactPoints(bodyA=body, linkIndexA=self.links.gel))
+        normal_force = self.world.pad_force(self.finger)
         return ContactSnapshot(camera_position, camera_rotation, shapes,
                                self.spec.push_depth(normal_force), normal_force)
 

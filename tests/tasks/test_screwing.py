@@ -1,0 +1,150 @@
+"""Screwing tasks: threads that follow the angle, stiction that holds it, regrasping experts."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cw_server import make_env
+from cw_server.data.experts import screwing as experts
+from cw_server.data.experts.base import NoisyExpert
+from cw_server.data.experts.registry import make_expert
+from cw_server.tasks.registry import make_task
+from cw_server.tasks.screwing import PART_LINK, THREAD_TOLERANCE
+
+TASKS = ("screwing_bulb", "screwing_nut", "screwing_valve")
+SEED = 0
+REPLAY_STEPS = 4
+
+
+@pytest.fixture(scope="module")
+def rollouts():
+    """One noisy expert demonstration per task (seeded), with the per-step readings the
+    tests below check and a mid-twist state to restore."""
+    results = {}
+    for task_id in TASKS:
+        env = make_env(task_id, seed=SEED)
+        try:
+            env.reset()
+            world, task = env.world, env.task
+            expert = make_expert(task)
+            noisy = NoisyExpert(expert, scale=0.1)
+            noisy.reset(world, np.random.default_rng(SEED))
+            record = {"angle": [], "slide": [], "phase": [], "actions": [], "snapshot": None}
+            for _ in range(task.spec.max_episode_steps):
+                action = noisy.act(world)
+                if (record["snapshot"] is None and expert.phase == experts.TWIST
+                        and abs(task.progress(world)) > 0.1):
+                    record["snapshot"] = (env.get_state(), len(record["actions"]))
+                record["phase"].append(expert.phase)
+                record["actions"].append(action)
+                env.step(action)
+                record["angle"].append(task.angle(world))
+                record["slide"].append(task.slide(world))
+                if task.completed(world):
+                    break
+            record["completed"] = task.completed(world)
+            results[task_id] = {k: (np.array(v) if k in ("angle", "slide", "phase", "actions") else v)
+                                for k, v in record.items()}
+        finally:
+            env.close()
+    return results
+
+
+@pytest.mark.parametrize("task_id", TASKS)
+def test_builds_resets_and_starts_incomplete(task_id):
+    env = make_env(task_id, seed=SEED)
+    try:
+        env.reset()
+        world, task = env.world, env.task
+        assert task.spec.category == "screwing" and task.spec.action_dim == 7
+        assert env.action_space.shape == (7,)
+        assert not task.completed(world)
+        assert task.angle(world) == pytest.approx(0.0, abs=1e-6)
+        # the object pose is the turning part (a link), the hand starts open above it
+        part = np.array(world.client.getLinkState(task.body, PART_LINK)[0])
+        np.testing.assert_allclose(world.object_pose()[:3], part)
+        assert world.controller.gripper_command == -1.0
+        assert world.ee_pose()[2] > part[2]
+        assert len(env.get_state().task_state) == 5
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("task_id", TASKS)
+def test_expert_completes(rollouts, task_id):
+    record = rollouts[task_id]
+    assert record["completed"], f"{task_id}: angle {np.degrees(record['angle'][-1]):.0f} deg"
+    steps = len(record["actions"])
+    assert 100 < steps < make_task(task_id).spec.max_episode_steps
+    if task_id != "screwing_valve":  # the wrist's travel forces release-and-regrasp cycles
+        grasps = np.sum(np.diff((record["phase"] == experts.CLOSE).astype(int)) == 1) + 1
+        assert grasps >= 4
+
+
+@pytest.mark.parametrize("task_id", ("screwing_bulb", "screwing_nut"))
+def test_the_part_advances_along_its_thread(rollouts, task_id):
+    task = make_task(task_id)
+    record = rollouts[task_id]
+    expected = task.mechanics.pitch * record["angle"] / (2 * np.pi)
+    np.testing.assert_allclose(record["slide"], expected, atol=THREAD_TOLERANCE)
+    assert record["slide"][-1] > 1.4 * task.mechanics.pitch  # well over a turn's worth of descent
+
+
+@pytest.mark.parametrize("task_id", ("screwing_bulb", "screwing_nut"))
+def test_a_released_part_keeps_its_angle(rollouts, task_id):
+    """While the open hand twists back, stiction holds the part where it was left."""
+    record = rollouts[task_id]
+    untwisting = np.flatnonzero(record["phase"] == experts.UNTWIST)
+    assert len(untwisting) > 50
+    drift = np.abs(record["angle"][untwisting] - record["angle"][untwisting - 1])
+    assert drift.max() < np.deg2rad(0.2)
+
+
+@pytest.mark.parametrize("task_id", TASKS)
+def test_friction_torque_holds_and_breaks_away(task_id):
+    env = make_env(task_id, seed=SEED)
+    try:
+        env.reset()
+        world, task = env.world, env.task
+        client, friction = world.client, task.mechanics.friction_torque
+        sense = 1.0 if task.mechanics.target_angle > 0 else -1.0
+
+        def twist(torque: float, substeps: int) -> float:
+            start = task.angle(world)
+            for _ in range(substeps):  # torque about the joint axis (-z)
+                client.applyExternalTorque(task.body, PART_LINK, [0.0, 0.0, -sense * torque], client.WORLD_FRAME)
+                client.stepSimulation()
+            return (task.angle(world) - start) * sense
+
+        assert abs(twist(0.8 * friction, 96)) < 1e-6  # below the stiction: it stays put
+        assert twist(1.5 * friction, 1) > 0.0  # above it: it turns
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("task_id", TASKS)
+def test_a_restored_mid_twist_state_replays_bit_identically(rollouts, task_id):
+    record = rollouts[task_id]
+    state, index = record["snapshot"]
+    actions = record["actions"][index:index + REPLAY_STEPS]
+    env = make_env(task_id, seed=SEED)
+    try:
+        def replay():
+            env.reset(options={"state": state})
+            vectors = []
+            for action in actions:
+                env.step(action)
+                vectors.append(env.get_state().to_vector())
+            return np.array(vectors)
+
+        first = replay()
+        env.reset(seed=5)  # an unrelated episode in between must not leak in
+        env.step(np.r_[np.zeros(6), 1.0])
+        second = replay()
+        np.testing.assert_array_equal(first, second)
+        turned = env.get_state().task_state[2] - state.task_state[2]  # joint angle, in the state
+        assert abs(turned) > np.deg2rad(2.0), "the replay must turn the part"
+        env.reset(options={"state": state})
+        np.testing.assert_array_equal(env.get_state().task_state, state.task_state)
+    finally:
+        env.close()
