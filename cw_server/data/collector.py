@@ -31,8 +31,7 @@ from cw_client import __version__
 from cw_client.modalities import ALL_MODALITIES, validate_modalities
 from cw_server.data.dataset import (MANIFEST_NAME, DatasetError, DatasetWriter, chunk_frames, dataset_specs,
                                     read_manifest)
-from cw_server.data.experts.base import NoisyExpert
-from cw_server.data.experts.registry import make_expert
+from cw_server.data.rollout import run_expert_episode
 from cw_server.data.splits import Split, episode_seed
 from cw_server.env import ContactWorldEnv, make_env
 from cw_server.paths import ASSETS_DIR
@@ -243,32 +242,16 @@ def _check_matches(manifest: dict, config: CollectConfig, max_steps: int, path: 
                            f"Use the same settings or another --out.")
 
 
-def _record_episode(env: ContactWorldEnv, expert: NoisyExpert, seed: int, max_steps: int,
+def _record_episode(env: ContactWorldEnv, noise: float, seed: int, max_steps: int,
                     on_step) -> tuple[dict[str, np.ndarray] | None, int]:
     """Run one expert episode; return (frames, steps), frames None when it did not complete."""
-    task = env.task
-    obs, _ = env.reset(seed=seed)
-    expert.reset(env.world, np.random.default_rng(seed))
-    if task.completed(env.world):
-        return None, 0  # nothing to demonstrate
-    buffers: dict[str, list[np.ndarray]] = {"action": [], "state": [], **{key: [] for key in env.modalities}}
-    completed = False
-    for _ in range(max_steps):
-        # Stored as float32 and executed as stored, so replaying the dataset's actions is exact.
-        action = np.asarray(expert.act(env.world), dtype=np.float32)
-        buffers["state"].append(env.get_state().to_vector())
-        buffers["action"].append(action)
-        for key in env.modalities:
-            buffers[key].append(obs[key])
-        obs, *_ = env.step(action)
-        on_step()
-        if task.completed(env.world):
-            completed = True
-            break
-    steps = len(buffers["action"])
-    if not completed:
-        return None, steps
-    return {key: np.stack(values) for key, values in buffers.items()}, steps
+    episode = run_expert_episode(env, seed, noise, max_steps, on_step)
+    if not episode.completed:
+        return None, episode.steps
+    frames = {"action": np.stack(episode.actions),
+              "state": np.stack([state.to_vector() for state in episode.states[:-1]])}
+    frames.update({key: np.stack(values) for key, values in episode.observations.items()})
+    return frames, episode.steps
 
 
 def collect(config: CollectConfig, stream: TextIO | None = sys.stderr) -> CollectResult:
@@ -330,8 +313,7 @@ def collect(config: CollectConfig, stream: TextIO | None = sys.stderr) -> Collec
         progress.update(len(manifest["episode_seeds"]), len(manifest["skipped_seeds"]), 0, force=True)
         while len(manifest["episode_seeds"]) < target:
             seed = episode_seed(config.split, index)
-            expert = NoisyExpert(make_expert(env.task), scale=config.noise)
-            frames, steps = _record_episode(env, expert, seed, max_steps, on_step)
+            frames, steps = _record_episode(env, config.noise, seed, max_steps, on_step)
             if frames is None:
                 manifest["skipped_seeds"].append(seed)
                 consecutive_skips += 1

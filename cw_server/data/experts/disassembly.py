@@ -42,7 +42,7 @@ class ExpertSpeeds:
 SPEEDS = {
     "disassembly_barbed_spike": ExpertSpeeds(approach=0.24, descend=0.18, pull=0.1, lift=0.18, grasp_steps=6),
     "disassembly_barbed_flat": ExpertSpeeds(approach=0.2, descend=0.15, pull=0.1, lift=0.15, grasp_steps=6),
-    "disassembly_lidded_loose": ExpertSpeeds(approach=0.18, descend=0.11, pull=0.05, lift=0.14, grasp_steps=6),
+    "disassembly_lidded_loose": ExpertSpeeds(approach=0.15, descend=0.11, pull=0.1, lift=0.12, grasp_steps=6),
 }
 
 

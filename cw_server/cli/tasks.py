@@ -1,0 +1,47 @@
+"""`cw-server tasks`: every registered task, with what the benchmark holds for it.
+
+Episode lengths and pair counts come from the shipped benchmark manifest (measured on the
+held-out expert episodes), so the table says what a score is actually computed on.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+
+from cw_server.data.pairs import OFFSETS, read_manifest
+from cw_server.tasks.registry import TASKS
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
+
+
+def task_rows() -> list[dict]:
+    try:
+        benchmark = read_manifest()["tasks"]
+    except FileNotFoundError:
+        benchmark = {}
+    rows = []
+    for task_id, factory in TASKS.items():
+        spec, entry = factory().spec, benchmark.get(task_id, {})
+        rows.append({
+            "task": task_id, "category": spec.category, "action_dim": spec.action_dim,
+            "randomisation": spec.randomisation, "max_episode_steps": spec.max_episode_steps,
+            "paper_demos": spec.paper_demos, "episode_length_range": entry.get("episode_length_range"),
+            "pairs_per_offset": entry.get("pairs_per_offset"),
+        })
+    return rows
+
+
+def run(args: argparse.Namespace) -> int:
+    rows = task_rows()
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    header = f"{'task':<28}{'category':<13}{'act':>4}  {'episode steps':<15}{'pairs ' + '/'.join(map(str, OFFSETS)):<22}randomisation"
+    print(header)
+    for row in rows:
+        lengths = "-" if row["episode_length_range"] is None else "{}-{}".format(*row["episode_length_range"])
+        pairs = "-" if row["pairs_per_offset"] is None else "/".join(str(row["pairs_per_offset"][str(o)]) for o in OFFSETS)
+        print(f"{row['task']:<28}{row['category']:<13}{row['action_dim']:>4}  {lengths:<15}{pairs:<22}{row['randomisation']}")
+    return 0
