@@ -44,6 +44,12 @@ class CameraImage:
     projection: np.ndarray
 
 
+# TinyRenderer's own defaults. It scales only the diffuse term by `lightColor`, so a dim
+# scene also scales the ambient term by the light's mean intensity; at white light this is
+# bit-identical to the default call.
+AMBIENT, DIFFUSE = 0.6, 0.35
+
+
 def render(client: BulletClient, spec: CameraSpec, pose: CameraPose, with_depth: bool,
            light_color: tuple[float, float, float] = (1.0, 1.0, 1.0)) -> CameraImage:
     """Render one frame; depth is linearised only when requested."""
@@ -53,6 +59,7 @@ def render(client: BulletClient, spec: CameraSpec, pose: CameraPose, with_depth:
         spec.width, spec.height, viewMatrix=view, projectionMatrix=projection,
         renderer=client.ER_TINY_RENDERER, flags=client.ER_NO_SEGMENTATION_MASK,
         lightDirection=[0.4, -0.3, 1.0], lightColor=list(light_color), shadow=0,
+        lightAmbientCoeff=AMBIENT * float(np.mean(light_color)), lightDiffuseCoeff=DIFFUSE,
     )
     rgba = np.asarray(rgba, dtype=np.uint8).reshape(spec.height, spec.width, 4)
     linear = None

@@ -13,12 +13,13 @@ lets the part move against F. What differs between the three tasks is the releas
 * loose lid: a low force (3 N) over 4 mm with a fixed anchor.
 
 The forces lie between the part's weight (< 1 N) and what the 2 x 40 N friction grasp
-holds (it slips at 35-45 N measured here, so the spike keeps a margin). Whether the fit is engaged and where its anchor is are task state
-(`Scene.read_task_state` / `write_task_state`), so a restored state resumes mid-release.
+holds (it slipped at 35-45 N when measured here, so the spike keeps a margin). Whether the
+fit is engaged and where its anchor is are task state (`Scene.read_task_state` /
+`write_task_state`), so a restored state resumes mid-release.
 
-The fit is updated after every physics substep. The world has no per-step hook for tasks,
-so the scene wraps its client's `stepSimulation` (re-installed by every `build_scene`,
-i.e. after every rebuild); see `_FitHook`.
+The fit is updated once per control step, before the step's physics (`Scene.before_step`):
+it releases at the first step that finds the part past the engagement length, so at the
+expert's pulling speed (about 1 mm per step) the release comes within a step of it.
 """
 from __future__ import annotations
 
@@ -54,7 +55,6 @@ class FitGeometry:
     seat_height: float  # m: height of the part frame above the socket frame at rest
     socket_top: float  # m: top of the socket (socket frame)
     grasp_height: float  # m: grasp point above the part frame
-    grasp_thickness: float  # m: part thickness between the fingers (y)
     part_mass: float
 
 
@@ -93,7 +93,7 @@ def _barbed_geometry(stem: tuple[float, float, float], barb: tuple[float, float,
     ]
     socket_top = floor + depth
     return FitGeometry(tuple(socket), tuple(part), seat_height=socket_top - stem[2], socket_top=socket_top,
-                       grasp_height=stem[2] + 0.019, grasp_thickness=handle[1], part_mass=mass)
+                       grasp_height=stem[2] + 0.019, part_mass=mass)
 
 
 def _lid_geometry() -> FitGeometry:
@@ -109,7 +109,7 @@ def _lid_geometry() -> FitGeometry:
     ]
     socket_top = floor + wall_h
     return FitGeometry(tuple(socket), tuple(part), seat_height=socket_top - skirt[2], socket_top=socket_top,
-                       grasp_height=skirt[2] + plate[2] + 0.019, grasp_thickness=knob[1], part_mass=0.08)
+                       grasp_height=skirt[2] + plate[2] + 0.019, part_mass=0.08)
 
 
 @dataclass(frozen=True)
@@ -117,21 +117,6 @@ class DisassemblyRandomisation:
     socket_nominal: tuple[float, float] = (0.5, 0.0)
     socket_range: float = 0.05  # m, uniform in x and y
     start_height: float = 0.04  # m of the grasp point (open fingers' centre) above the part's
-
-
-class _FitHook:
-    """Runs the fit's update after each physics substep of the client it is installed on."""
-
-    def __init__(self, client: BulletClient, update) -> None:
-        client.__dict__.pop("stepSimulation", None)  # a hook of an earlier build
-        self._step = client.stepSimulation  # the plain PyBullet call (via __getattr__)
-        self._update = update
-        client.stepSimulation = self  # instance attribute: found before __getattr__
-
-    def __call__(self, *args, **kwargs):
-        result = self._step(*args, **kwargs)
-        self._update()
-        return result
 
 
 class DisassemblyTask(Task):
@@ -154,9 +139,9 @@ class DisassemblyTask(Task):
         self.constraint: int | None = None
         self.anchor_height = g.seat_height  # part frame above the socket frame where the fit holds it
         self._engage(g.seat_height)
-        _FitHook(client, self._update_fit)
         return Scene(object_body=self.part, posed_bodies=[self.part, self.socket],
-                     read_task_state=self._read_state, write_task_state=self._write_state)
+                     read_task_state=self._read_state, write_task_state=self._write_state,
+                     before_step=self._update_fit)
 
     def _engage(self, anchor_height: float) -> None:
         client = self.client
@@ -245,8 +230,8 @@ def _spec(task_id: str, max_steps: int) -> TaskSpec:
 
 
 def _barbed_spike() -> Task:
-    # A 6 x 6 mm spike, 18 mm long, with a 9 x 9 x 4 mm barb, in a 10 x 10 mm hole.
-    geometry = _barbed_geometry(stem=(0.006, 0.006, 0.018), barb=(0.009, 0.009, 0.004), hole=(0.010, 0.010),
+    # A 6 x 6 mm spike, 18 mm long, with a 9 x 9 x 4 mm barb, in an 11 x 11 mm hole.
+    geometry = _barbed_geometry(stem=(0.006, 0.006, 0.018), barb=(0.009, 0.009, 0.004), hole=(0.011, 0.011),
                                 mass=0.04)
     mechanics = FitMechanics(release_force=25.0, engagement_length=0.003, follows_part=False)
     return DisassemblyTask(_spec("disassembly_barbed_spike", 150), geometry, mechanics)

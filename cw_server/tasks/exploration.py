@@ -17,9 +17,8 @@ area; it must be picked up and dropped into the designated (green) one of two bo
 bins. Lighting is drawn per episode: `light_color` is an intensity times a slight tint,
 0.75-1.0 for normal and 0.06-0.15 for dim sorting. A dark backdrop wall stands behind the
 table so that the background darkens with the room instead of staying TinyRenderer's
-white. TinyRenderer only scales the diffuse and specular terms by `lightColor`; its
-ambient term (coefficient 0.6) is not, so a dim world is only dark once the ambient
-coefficient follows the light as well (`ambient_coefficient`). The light colour is the
+white. The cameras scale TinyRenderer's ambient term with the light as well
+(`cw_server.sim.cameras.render`), so a dim world renders dark. The light colour is the
 task state, so restoring a state restores the lighting.
 
 Everything is box primitives (the tactile sensor only sees GEOM_BOX shapes). The moving
@@ -38,14 +37,6 @@ from cw_server.tasks.base import Task, TaskSpec
 
 SETTLE_STEPS = 3  # control steps with an open gripper before the episode starts
 OPEN = np.r_[np.zeros(6), -1.0]
-AMBIENT = 0.6  # TinyRenderer's default ambient coefficient (pybullet's getCameraImage)
-DIFFUSE = 0.35  # and diffuse coefficient
-
-
-def ambient_coefficient(light_color) -> float:
-    """The ambient coefficient that makes TinyRenderer's ambient term follow the light: the
-    default 0.6 at full white light, proportionally less in a dimmer room."""
-    return AMBIENT * float(np.mean(light_color))
 
 
 def _down(client: BulletClient, yaw: float) -> np.ndarray:

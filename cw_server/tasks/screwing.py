@@ -26,7 +26,7 @@ Completion: the part's angle reaches the target (nut 1.5 turns, bulb 1.75 turns,
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from pybullet_utils.bullet_client import BulletClient

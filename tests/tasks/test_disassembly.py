@@ -130,7 +130,8 @@ def test_release_behaviour_differs_as_designed(pull_profiles):
         assert released.any() and profile["engaged"].any()
         # Once released the part is free: the fingers carry little more than its weight.
         after = profile["pull"][released & (profile["lift"] > profile["lift"][released].min() + 0.002)]
-        assert np.abs(after).mean() < 0.25 * peak[task_id], task_id
+        weight = profile["env"].task.geometry.part_mass * 9.81
+        assert abs(after.mean()) < weight + 0.5, task_id
 
 
 def _replay(env, state, actions):

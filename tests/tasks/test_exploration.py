@@ -9,8 +9,7 @@ from cw_client.modalities import FINGERS, FRONT, WRIST, tactile_force_field_key
 from cw_server import make_env
 from cw_server.data.experts.base import NoisyExpert
 from cw_server.data.experts.registry import make_expert
-from cw_server.sim.cameras import FRONT_POSE, CameraSpec
-from cw_server.tasks.exploration import DIFFUSE, ambient_coefficient
+from cw_server.sim.cameras import FRONT_POSE, CameraSpec, render
 
 SEARCH, NORMAL, DIM = "exploration_search", "exploration_sorting_normal", "exploration_sorting_dim"
 FIELDS = tuple(tactile_force_field_key(f) for f in FINGERS)
@@ -112,15 +111,10 @@ def test_the_hidden_block_is_invisible_to_the_cameras_but_felt_by_the_gel():
 
 
 def _front_mean(env) -> float:
-    """Mean intensity of the front view rendered with the task's light, its ambient term dimmed
-    along with it (what `cw_server.sim.cameras.render` would need to pass)."""
-    client, spec, light = env.world.client, CameraSpec(width=128, height=128), env.world.scene.light_color
-    view = client.computeViewMatrix(FRONT_POSE.eye, FRONT_POSE.target, FRONT_POSE.up)
-    _, _, rgba, _, _ = client.getCameraImage(
-        spec.width, spec.height, viewMatrix=view, projectionMatrix=spec.projection_matrix(client),
-        renderer=client.ER_TINY_RENDERER, flags=client.ER_NO_SEGMENTATION_MASK, lightDirection=[0.4, -0.3, 1.0],
-        lightColor=list(light), shadow=0, lightAmbientCoeff=ambient_coefficient(light), lightDiffuseCoeff=DIFFUSE)
-    return float(np.asarray(rgba, dtype=np.uint8).reshape(spec.height, spec.width, 4)[..., :3].mean())
+    """Mean intensity of the front view rendered as observations are, with the task's light."""
+    image = render(env.world.client, CameraSpec(width=128, height=128), FRONT_POSE, with_depth=False,
+                   light_color=env.world.scene.light_color)
+    return float(image.rgb.mean())
 
 
 def test_dim_images_are_much_darker_than_normal_ones():

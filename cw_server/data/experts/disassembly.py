@@ -110,14 +110,14 @@ class DisassemblyExpert:
             if np.linalg.norm(offset) < GRASP_TOLERANCE and abs(offset[1]) < SQUEEZE_TOLERANCE:
                 self.phase, self._wait, self._grip_x = "grasp", 0, -offset[0]
             return np.r_[action, OPEN]
+        # Once closing, the hand keeps its place along the pads (x) rather than sliding over
+        # the part, and stays centred across the grasp (y).
+        held = grasp + [self._grip_x, 0.0, 0.0]
         if self.phase == "grasp":
             self._wait += 1
             if self._wait >= speeds.grasp_steps:
                 self.phase = "pull"
-            return np.r_[self._move(world, grasp, speeds.descend), CLOSED]
-        # Once closed, the hand keeps its place along the pads (x) rather than sliding over
-        # the part, and stays centred across the grasp (y).
-        held = grasp + [self._grip_x, 0.0, 0.0]
+            return np.r_[self._move(world, held, speeds.descend), CLOSED]
         socket_top = task.socket_position()[2] + task.geometry.socket_top
         if self.phase == "pull":
             # Keep pulling steadily through the fit's resistance.

@@ -95,7 +95,7 @@ class ScrewingExpert:
             self.phase = DONE
         if self.phase == DONE:
             point, _ = task.grasp_pose(world, angle, self.grasp_yaw)
-            return self._servo(world, self._thread_point(world, point), self.grasp_yaw, self._grip())
+            return self._servo(world, self._thread_point(world, point), self.grasp_yaw, CLOSED)
 
         if self.phase in (APPROACH, DESCEND):
             clearance = m.start_clearance if self.phase == APPROACH else 0.0
@@ -149,9 +149,6 @@ class ScrewingExpert:
         m = self.task.mechanics
         nominal = m.pitch * self.task.angle(world) / (2 * np.pi)
         return point - np.array([0.0, 0.0, self.task.slide(world) - nominal])
-
-    def _grip(self) -> float:
-        return CLOSED
 
 
 class ValveExpert(ScrewingExpert):
