@@ -236,3 +236,13 @@ def play_pair(env, pair: Pair, policy: Callable[[int], np.ndarray], steps: int |
         if terminated:
             return True, t + 1
     return False, pair.budget if steps is None else steps
+
+
+def goal_observation(env, pair: Pair) -> dict[str, np.ndarray]:
+    """The goal rendered for the modalities `env` was made with, from the stored goal state.
+
+    Goals are stored as states, not images, so one pair file serves every modality
+    combination; rendering costs one restore. The environment is left at the goal state:
+    restore the initial state (`play_pair` does) before acting."""
+    obs, _ = env.reset(options={"state": SimState.from_vector(pair.goal_state, like=env.get_state())})
+    return obs

@@ -11,7 +11,11 @@ from dataclasses import dataclass
 import numpy as np
 from pybullet_utils.bullet_client import BulletClient
 
+from cw_server.sim.robot import FINGER_OPEN
 from cw_server.sim.world import Scene, World
+
+GRIP_OPEN = -1.0
+SETTLE_STEPS = 3  # control steps for the robot to settle before an episode starts
 
 
 @dataclass(frozen=True)
@@ -41,3 +45,19 @@ class Task(ABC):
 
         This ends a demonstration; benchmark scoring uses the goal-pose criterion in
         `cw_server.tasks.success` instead."""
+
+
+def hand_down(client: BulletClient, yaw: float = 0.0) -> np.ndarray:
+    """xyzw orientation of a hand pointing straight down, turned by `yaw` about the vertical."""
+    return np.array(client.getQuaternionFromEuler([np.pi, 0.0, yaw]))
+
+
+def start_open_handed(world: World, position: np.ndarray, orientation: np.ndarray,
+                      finger_opening: float = FINGER_OPEN) -> None:
+    """Teleport the hand to an episode's start pose with the gripper open and let it settle
+    (the usual first state of the 7-D tasks)."""
+    world.robot.place_hand(position, orientation, finger_opening=finger_opening)
+    world.controller.sync_target_to_robot()
+    world.controller.gripper_command = GRIP_OPEN
+    for _ in range(SETTLE_STEPS):
+        world.step(np.r_[np.zeros(6), GRIP_OPEN])

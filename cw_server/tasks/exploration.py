@@ -33,24 +33,7 @@ from pybullet_utils.bullet_client import BulletClient
 
 from cw_server.sim.shapes import Box, create_box_body
 from cw_server.sim.world import TABLE_TOP_Z, Scene, World
-from cw_server.tasks.base import Task, TaskSpec
-
-SETTLE_STEPS = 3  # control steps with an open gripper before the episode starts
-OPEN = np.r_[np.zeros(6), -1.0]
-
-
-def _down(client: BulletClient, yaw: float) -> np.ndarray:
-    """Hand pointing down, turned by `yaw` about the vertical."""
-    return np.array(client.getQuaternionFromEuler([np.pi, 0.0, yaw]))
-
-
-def _start(world: World, position: np.ndarray, orientation: np.ndarray) -> None:
-    world.robot.place_hand(position, orientation, finger_opening=0.04)
-    world.controller.sync_target_to_robot()
-    world.controller.gripper_command = -1.0
-    for _ in range(SETTLE_STEPS):
-        world.step(OPEN)
-
+from cw_server.tasks.base import Task, TaskSpec, hand_down, start_open_handed
 
 def _shell(size: tuple[float, float, float], thickness: float, slot: tuple[float, float] | None = None) -> list[Box]:
     """Four walls of outer `size` (x, y, height) on the table; with `slot` (length along x,
@@ -125,10 +108,10 @@ class SearchTask(Task):
         x = g.nominal_x + g.offsets[int(rng.integers(len(g.offsets)))]
         client.resetBasePositionAndOrientation(self.block, [x, g.y, TABLE_TOP_Z + g.block_size[2] / 2], [0, 0, 0, 1])
         # Fingers open along x (the slot), the hand above the middle of the cover.
-        _start(world, np.array([g.cover_x, g.y, g.start_height]), _down(client, np.pi / 2))
+        start_open_handed(world, np.array([g.cover_x, g.y, g.start_height]), hand_down(client, np.pi / 2))
 
     def hand_orientation(self, client: BulletClient) -> np.ndarray:
-        return _down(client, np.pi / 2)
+        return hand_down(client, np.pi / 2)
 
     def completed(self, world: World) -> bool:
         """The block is out: its bottom above the cover's top."""
@@ -208,10 +191,10 @@ class SortingTask(Task):
         client.resetBasePositionAndOrientation(self.ball, [*xy, TABLE_TOP_Z + g.ball_size / 2],
                                                client.getQuaternionFromEuler([0.0, 0.0, yaw]))
         world.scene.light_color = self.lighting.sample(rng)
-        _start(world, np.array(g.start), self.hand_orientation(client))
+        start_open_handed(world, np.array(g.start), self.hand_orientation(client))
 
     def hand_orientation(self, client: BulletClient) -> np.ndarray:
-        return _down(client, 0.0)
+        return hand_down(client, 0.0)
 
     def in_bin(self, world: World) -> bool:
         g = self.geometry

@@ -32,11 +32,9 @@ import numpy as np
 from pybullet_utils.bullet_client import BulletClient
 
 from cw_server.sim.world import TABLE_TOP_Z, Scene, World
-from cw_server.tasks.base import Task, TaskSpec
+from cw_server.tasks.base import Task, TaskSpec, hand_down, start_open_handed
 
 SLIDER_JOINT, PART_LINK = 0, 1  # joint index = index of the link it moves
-GRIP_OPEN = -1.0
-SETTLE_STEPS = 3  # control steps with the gripper open before the episode starts
 THREAD_TOLERANCE = 0.0003  # m between the slide and pitch * angle / (2 pi) in `thread_error`
 SLIDER_FORCE = 500.0  # N: the thread's axial stiffness cap (far above grasp and weight)
 SLIDER_GAIN = 0.5
@@ -226,12 +224,7 @@ class ScrewingTask(Task):
         randomisation, as in the paper)."""
         client, m = world.client, self.mechanics
         point, yaw = self.grasp_pose(world, 0.0, clearance=m.start_clearance)
-        down = np.array(client.getQuaternionFromEuler([np.pi, 0.0, yaw]))
-        world.robot.place_hand(point, down, finger_opening=0.04)
-        world.controller.sync_target_to_robot()
-        world.controller.gripper_command = GRIP_OPEN
-        for _ in range(SETTLE_STEPS):
-            world.step(np.r_[np.zeros(6), GRIP_OPEN])
+        start_open_handed(world, point, hand_down(client, yaw))
 
     def completed(self, world: World) -> bool:
         """Turned by the target angle (in the target's sense)."""

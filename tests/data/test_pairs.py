@@ -81,3 +81,19 @@ def test_the_first_heldout_episode_regenerates_the_shipped_states_bit_for_bit():
         np.testing.assert_array_equal(pairs.arrays["initial_state"][row], episode.states[start].to_vector())
         np.testing.assert_array_equal(pairs.arrays["goal_state"][row], episode.states[start + offset].to_vector())
         np.testing.assert_array_equal(pairs.arrays["actions"][row, :offset], np.stack(episode.actions[start:start + offset]))
+
+
+def test_goal_observations_are_rendered_from_the_goal_state():
+    from cw_client.modalities import POINTCLOUD, tactile_force_field_key
+    from cw_server.data.pairs import goal_observation
+
+    pair = load_pairs("insertion_usb").with_offset(48)[0]
+    env = make_env("insertion_usb", modalities=(POINTCLOUD, tactile_force_field_key("right")))
+    try:
+        goal = goal_observation(env, pair)
+        np.testing.assert_allclose(env.world.object_pose(), pair.goal_object_pose, atol=1e-9)
+        assert goal[POINTCLOUD].shape == (1024, 6)
+        start, _ = env.reset(options={"state": SimState.from_vector(pair.initial_state, like=env.get_state())})
+        assert np.abs(goal[POINTCLOUD] - start[POINTCLOUD]).max() > 0.005, "goal and start look different"
+    finally:
+        env.close()

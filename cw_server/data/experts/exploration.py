@@ -24,6 +24,7 @@ from cw_server.data.experts.insertion import rotation_vector
 from cw_server.sim.controller import ROTATION_PER_UNIT, TRANSLATION_PER_UNIT
 from cw_server.sim.world import TABLE_TOP_Z, World
 from cw_server.tasks.exploration import SearchTask, SortingTask
+from cw_server.tasks.base import hand_down
 
 REACHED = 0.002  # m between the target and a waypoint
 CLOSE = 1.0
@@ -139,7 +140,7 @@ class SortingExpert:
         client = world.client
         yaw = client.getEulerFromQuaternion(world.object_pose()[3:].tolist())[2]
         yaw = (yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4
-        return np.array(client.getQuaternionFromEuler([np.pi, 0.0, yaw]))
+        return hand_down(client, yaw)
 
     def act(self, world: World) -> np.ndarray:
         g = self.task.geometry
