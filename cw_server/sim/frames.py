@@ -38,3 +38,12 @@ def to_frame(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
 def from_frame(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Points (N, 3) given in the frame `pose`, expressed in the world."""
     return points @ rotation_matrix(pose).T + pose[:3]
+
+
+def rotation_vector(quaternion: np.ndarray) -> np.ndarray:
+    """Axis * angle (rad) of an xyzw quaternion, taking the shorter way round."""
+    q = quaternion if quaternion[3] >= 0 else -quaternion
+    sin_half = np.linalg.norm(q[:3])
+    if sin_half < 1e-12:
+        return np.zeros(3)
+    return q[:3] / sin_half * 2.0 * np.arctan2(sin_half, q[3])

@@ -30,10 +30,8 @@ from pybullet_utils.bullet_client import BulletClient
 
 from cw_server.sim.shapes import Box, create_box_body
 from cw_server.sim.world import TABLE_TOP_Z, Scene, World
-from cw_server.tasks.base import Task, TaskSpec
+from cw_server.tasks.base import Task, TaskSpec, hand_down, start_open_handed
 
-GRIP_OPEN = -1.0
-SETTLE_STEPS = 3  # control steps with the gripper open before the episode starts
 CLEARANCE_HEIGHT = 0.02  # m the part must rise above the socket top to count as removed
 FOLLOW_LAG = 0.001  # m the following anchor trails the part (flat barb)
 RANDOMISATION = "socket position +-0.05 m"
@@ -209,12 +207,7 @@ class DisassemblyTask(Task):
         # has to find the part within the randomisation range.
         grasp_z = TABLE_TOP_Z + g.seat_height + g.grasp_height
         ee_start = np.array([*r.socket_nominal, grasp_z + r.start_height])
-        down = np.array(client.getQuaternionFromEuler([np.pi, 0.0, 0.0]))
-        world.robot.place_hand(ee_start, down, finger_opening=0.04)
-        world.controller.sync_target_to_robot()
-        world.controller.gripper_command = GRIP_OPEN
-        for _ in range(SETTLE_STEPS):
-            world.step(np.r_[np.zeros(6), GRIP_OPEN])
+        start_open_handed(world, ee_start, hand_down(client))
 
     def completed(self, world: World) -> bool:
         """Removed: the fit released (the part rose past the engagement length) and the

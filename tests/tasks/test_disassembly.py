@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from cw_server import make_env
-from cw_server.data.experts.base import NoisyExpert
 from cw_server.data.experts.disassembly import DisassemblyExpert
 from cw_server.data.experts.registry import make_expert
+from cw_server.data.rollout import run_expert_episode
 
 TASKS = ("disassembly_barbed_spike", "disassembly_barbed_flat", "disassembly_lidded_loose")
 SPIKE, FLAT, LID = TASKS
@@ -90,14 +90,8 @@ def test_noisy_expert_removes_the_part(task_id):
     env = make_env(task_id, seed=0)
     try:
         for seed in (0, 1):
-            env.reset(seed=seed)
-            expert = NoisyExpert(make_expert(env.task), scale=0.1)
-            expert.reset(env.world, np.random.default_rng(seed))
-            for step in range(env.task.spec.max_episode_steps):
-                env.step(expert.act(env.world))
-                if env.task.completed(env.world):
-                    break
-            assert env.task.completed(env.world), f"seed {seed}: not removed in {step + 1} steps"
+            episode = run_expert_episode(env, seed, 0.1, env.task.spec.max_episode_steps)
+            assert episode.completed, f"seed {seed}: not removed in {episode.steps} steps"
             assert not env.task.engaged
             socket_top = env.task.socket_position()[2] + env.task.geometry.socket_top
             assert env.task.part_position()[2] - socket_top >= 0.02

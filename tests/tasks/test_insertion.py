@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 
 from cw_server import make_env
-from cw_server.data.experts.base import NoisyExpert
-from cw_server.data.experts.registry import make_expert
+from cw_server.data.rollout import run_expert_episode
 from cw_server.env import ContactWorldEnv
 from cw_server.tasks.insertion import InsertionTask
 from cw_server.tasks.registry import make_task
@@ -44,14 +43,8 @@ def test_the_noisy_expert_seats_the_plug(task_id):
     env = make_env(task_id)
     try:
         for seed in (0, 1):
-            env.reset(seed=seed)
-            expert = NoisyExpert(make_expert(env.task), scale=0.1)
-            expert.reset(env.world, np.random.default_rng(seed))
-            for _ in range(env.task.spec.max_episode_steps):
-                env.step(expert.act(env.world))
-                if env.task.completed(env.world):
-                    break
-            assert env.task.completed(env.world), f"seed {seed}"
+            episode = run_expert_episode(env, seed, 0.1, env.task.spec.max_episode_steps)
+            assert episode.completed and env.task.completed(env.world), f"seed {seed}"
     finally:
         env.close()
 

@@ -13,7 +13,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from cw_server.sim.controller import ROTATION_PER_UNIT, TRANSLATION_PER_UNIT
+from cw_server.sim.frames import rotation_vector
 from cw_server.sim.world import World
+from cw_server.tasks.base import hand_down
 from cw_server.tasks.disassembly import CLEARANCE_HEIGHT, DisassemblyTask
 
 OPEN, CLOSED = -1.0, 1.0
@@ -46,15 +48,6 @@ SPEEDS = {
 }
 
 
-def rotation_vector(quaternion: np.ndarray) -> np.ndarray:
-    """Axis * angle of an xyzw quaternion (shortest rotation)."""
-    q = quaternion if quaternion[3] >= 0 else -quaternion
-    sin_half = np.linalg.norm(q[:3])
-    if sin_half < 1e-12:
-        return np.zeros(3)
-    return q[:3] / sin_half * 2.0 * np.arctan2(sin_half, q[3])
-
-
 class DisassemblyExpert:
     def __init__(self, task: DisassemblyTask, speeds: ExpertSpeeds | None = None) -> None:
         self.task = task
@@ -82,7 +75,7 @@ class DisassemblyExpert:
         if climb is not None:
             step[2] = climb
         client = world.client
-        down = client.getQuaternionFromEuler([np.pi, 0.0, 0.0])
+        down = hand_down(client).tolist()
         _, inverse = client.invertTransform([0, 0, 0], orientation.tolist())
         _, error = client.multiplyTransforms([0, 0, 0], down, [0, 0, 0], inverse)
         rotation = np.clip(0.5 * rotation_vector(np.array(error)) / ROTATION_PER_UNIT, -0.5, 0.5)

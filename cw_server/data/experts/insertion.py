@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from cw_server.sim.controller import ROTATION_PER_UNIT, TRANSLATION_PER_UNIT
+from cw_server.sim.frames import rotation_vector
 from cw_server.sim.world import World
 from cw_server.tasks.insertion import InsertionTask
 
@@ -27,15 +28,6 @@ APPROACH_SLOWDOWN = 0.003  # m above the socket top where the descent slows to M
 PUSH_LEAD = 0.003  # m the controller target may lead the hand downwards in the hole
 STALL_STEPS = 6  # steps without 0.5 mm of progress in the hole before backing off
 BACK_OFF_STEPS = 4
-
-
-def rotation_vector(quaternion: np.ndarray) -> np.ndarray:
-    """Axis * angle of an xyzw quaternion (shortest rotation)."""
-    q = quaternion if quaternion[3] >= 0 else -quaternion
-    sin_half = np.linalg.norm(q[:3])
-    if sin_half < 1e-12:
-        return np.zeros(3)
-    return q[:3] / sin_half * 2.0 * np.arctan2(sin_half, q[3])
 
 
 class InsertionExpert:
