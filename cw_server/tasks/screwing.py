@@ -26,11 +26,12 @@ Completion: the part's angle reaches the target (nut 1.5 turns, bulb 1.75 turns,
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from pybullet_utils.bullet_client import BulletClient
 
+from cw_server.sim.shapes import Box, box_about_z, compound_shapes
 from cw_server.sim.world import TABLE_TOP_Z, Scene, World
 from cw_server.tasks.base import Task, TaskSpec, hand_down, start_open_handed
 
@@ -40,51 +41,25 @@ SLIDER_FORCE = 500.0  # N: the thread's axial stiffness cap (far above grasp and
 SLIDER_GAIN = 0.5
 MAX_PART_SPEED = 1e4  # rad/s
 BASE_RGBA = (0.45, 0.47, 0.5, 1.0)
-MAX_BOXES = 16  # createVisualShapeArray with more rgbaColors than this crashes PyBullet 3.2.x
-
-
-@dataclass(frozen=True)
-class Prism:
-    """A box in a body frame: full extents, centre and a rotation about z (rad)."""
-
-    size: tuple[float, float, float]
-    center: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    yaw: float = 0.0
-    rgba: tuple[float, float, float, float] | None = None  # None: the body's colour
 
 
 def polygon_prism(across_flats: float, height: float, sides: int, z_center: float = 0.0,
-                  yaw: float = 0.0) -> list[Prism]:
+                  yaw: float = 0.0) -> list[Box]:
     """A regular prism with an even number of `sides` as sides/2 boxes rotated about z;
     the first box's flats face +-x (rotated by `yaw`)."""
     side_length = across_flats * np.tan(np.pi / sides)
-    return [Prism((across_flats, side_length, height), (0.0, 0.0, z_center), yaw + k * 2 * np.pi / sides)
+    return [box_about_z((across_flats, side_length, height), (0.0, 0.0, z_center), yaw + k * 2 * np.pi / sides)
             for k in range(sides // 2)]
 
 
-def ring(radius: float, width: float, height: float, sides: int, z_center: float) -> list[Prism]:
+def ring(radius: float, width: float, height: float, sides: int, z_center: float) -> list[Box]:
     """A polygonal ring of `sides` boxes, centre line at `radius` (apothem)."""
     length = 2 * (radius + width / 2) * np.tan(np.pi / sides)
     boxes = []
     for k in range(sides):
         angle = k * 2 * np.pi / sides
-        boxes.append(Prism((width, length, height), (radius * np.cos(angle), radius * np.sin(angle), z_center), angle))
+        boxes.append(box_about_z((width, length, height), (radius * np.cos(angle), radius * np.sin(angle), z_center), angle))
     return boxes
-
-
-def _shapes(client: BulletClient, boxes: list[Prism], rgba) -> tuple[int, int]:
-    if len(boxes) > MAX_BOXES:
-        raise ValueError(f"{len(boxes)} boxes in one link: PyBullet takes at most {MAX_BOXES} colours")
-    halves = [[s / 2 for s in b.size] for b in boxes]
-    centers = [list(b.center) for b in boxes]
-    orientations = [list(client.getQuaternionFromEuler([0.0, 0.0, b.yaw])) for b in boxes]
-    collision = client.createCollisionShapeArray(
-        shapeTypes=[client.GEOM_BOX] * len(boxes), halfExtents=halves, collisionFramePositions=centers,
-        collisionFrameOrientations=orientations)
-    visual = client.createVisualShapeArray(
-        shapeTypes=[client.GEOM_BOX] * len(boxes), halfExtents=halves, visualFramePositions=centers,
-        visualFrameOrientations=orientations, rgbaColors=[list(b.rgba or rgba) for b in boxes])
-    return collision, visual
 
 
 @dataclass(frozen=True)
@@ -97,8 +72,8 @@ class ScrewGeometry:
     width across the gripped flats (or the spoke's width for the valve).
     """
 
-    base_boxes: tuple[Prism, ...]
-    part_boxes: tuple[Prism, ...]
+    base_boxes: tuple[Box, ...]
+    part_boxes: tuple[Box, ...]
     part_height: float
     grasp_height: float
     grasp_width: float
@@ -130,8 +105,8 @@ class ScrewingTask(Task):
     def build_scene(self, client: BulletClient) -> Scene:
         g = self.geometry
         self.client = client
-        base_collision, base_visual = _shapes(client, list(g.base_boxes), BASE_RGBA)
-        part_collision, part_visual = _shapes(client, list(g.part_boxes), g.rgba)
+        base_collision, base_visual = compound_shapes(client, list(g.base_boxes), BASE_RGBA)
+        part_collision, part_visual = compound_shapes(client, list(g.part_boxes), g.rgba)
         down = [0.0, 0.0, -1.0]
         self.body = client.createMultiBody(
             baseMass=0.0, baseCollisionShapeIndex=base_collision, baseVisualShapeIndex=base_visual,
@@ -246,7 +221,7 @@ def _nut() -> Task:
     # stands on a 60 x 60 x 8 mm plate and shows 6 mm above the nut.
     plate, shaft_bottom, nut_bottom, nut_height = 0.008, 0.008, 0.038, 0.013
     shaft_top = nut_bottom + nut_height + 0.006
-    base = [Prism((0.06, 0.06, plate), (0.0, 0.0, plate / 2))]
+    base = [box_about_z((0.06, 0.06, plate), (0.0, 0.0, plate / 2))]
     base += polygon_prism(0.016, shaft_top - shaft_bottom, 8, (shaft_top + shaft_bottom) / 2)
     geometry = ScrewGeometry(
         base_boxes=tuple(base), part_boxes=tuple(polygon_prism(0.024, nut_height, 6, nut_height / 2)),
@@ -263,17 +238,17 @@ def _bulb() -> Task:
     # E26 bulb: an octagonal glass 50 mm across flats and 55 mm high on a 30 mm neck above
     # a 26 mm screw base (E26 pitch 3.6 mm) engaged in a 40 x 40 mm lamp socket.
     socket_height, wall = 0.035, 0.006
-    base = [Prism((0.052, 0.052, 0.006), (0.0, 0.0, 0.003))]
+    base = [box_about_z((0.052, 0.052, 0.006), (0.0, 0.0, 0.003))]
     for k in range(4):  # socket walls around a 28 x 28 mm bore
         angle = k * np.pi / 2
-        base.append(Prism((wall, 0.028 + 2 * wall, socket_height - 0.006),
+        base.append(box_about_z((wall, 0.028 + 2 * wall, socket_height - 0.006),
                           ((0.014 + wall / 2) * np.cos(angle), (0.014 + wall / 2) * np.sin(angle),
                            0.006 + (socket_height - 0.006) / 2), angle))
     screw_height, neck_height, glass_height = 0.022, 0.012, 0.055
     part = polygon_prism(0.026, screw_height, 8, screw_height / 2)
     part += polygon_prism(0.032, neck_height, 8, screw_height + neck_height / 2)
     glass_center = screw_height + neck_height + glass_height / 2
-    part += [Prism(b.size, b.center, b.yaw, GLASS) for b in polygon_prism(0.05, glass_height, 8, glass_center)]
+    part += [replace(b, rgba=GLASS) for b in polygon_prism(0.05, glass_height, 8, glass_center)]
     geometry = ScrewGeometry(
         base_boxes=tuple(base), part_boxes=tuple(part), part_height=socket_height - screw_height + 0.009,
         grasp_height=glass_center, grasp_width=0.05, part_mass=0.05, rgba=BRASS, symmetry=np.pi / 4)
@@ -289,14 +264,14 @@ def _valve() -> Task:
     # a 30 x 30 mm pedestal 90 mm high; opened by half a turn counter-clockwise, gripped by
     # a spoke 42 mm from the axis.
     pedestal = 0.09
-    base = [Prism((0.08, 0.08, 0.01), (0.0, 0.0, 0.005)), Prism((0.03, 0.03, pedestal - 0.01),
+    base = [box_about_z((0.08, 0.08, 0.01), (0.0, 0.0, 0.005)), box_about_z((0.03, 0.03, pedestal - 0.01),
                                                                 (0.0, 0.0, 0.01 + (pedestal - 0.01) / 2))]
     spoke_height, rim_radius, rim_width = 0.01, 0.075, 0.012
     part = polygon_prism(0.032, 0.02, 8, 0.01)
     for angle in (np.pi / 2, 0.0):  # two full-diameter bars make the four spokes; one points along -y
-        part.append(Prism((2 * rim_radius, 0.012, spoke_height), (0.0, 0.0, spoke_height / 2 + 0.002), angle))
+        part.append(box_about_z((2 * rim_radius, 0.012, spoke_height), (0.0, 0.0, spoke_height / 2 + 0.002), angle))
     part += ring(rim_radius, rim_width, 0.012, 8, 0.008)
-    part.append(Prism((0.014, 0.014, 0.02), (0.0, rim_radius, 0.014 + 0.01), 0.0, RED))
+    part.append(box_about_z((0.014, 0.014, 0.02), (0.0, rim_radius, 0.014 + 0.01), 0.0, RED))
     geometry = ScrewGeometry(
         base_boxes=tuple(base), part_boxes=tuple(part), part_height=pedestal, grasp_height=spoke_height / 2 + 0.002,
         grasp_width=0.012, part_mass=0.3, rgba=STEEL, grasp_radius=0.042, friction=0.9)

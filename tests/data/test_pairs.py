@@ -64,8 +64,8 @@ def test_a_changed_pair_file_is_refused(tmp_path):
         load_pairs(task_id, tmp_path)
 
 
-def test_the_first_heldout_episode_regenerates_the_shipped_states_bit_for_bit():
-    task_id = "insertion_usb"
+@pytest.mark.parametrize("task_id", SHIPPED)
+def test_the_first_heldout_episode_regenerates_the_shipped_states_bit_for_bit(task_id):
     pairs = load_pairs(task_id)
     manifest = read_manifest()["tasks"][task_id]
     seed = manifest["heldout_seeds"][0]
