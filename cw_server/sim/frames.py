@@ -2,7 +2,10 @@
 
 One definition for the whole simulator: a link's pose is its inertial frame (what
 `getLinkState` reports first and what collision-shape offsets are relative to), the base's
-is `getBasePositionAndOrientation`.
+is `getBasePositionAndOrientation`. Link poses are always computed by forward kinematics
+from the current joint positions: without it PyBullet returns the transform cached during
+the last physics step (measured 10 um off for a moving finger), and that cache is also
+refreshed as a side effect of any other FK call, so readings would depend on call order.
 """
 from __future__ import annotations
 
@@ -16,7 +19,7 @@ def frame_pose(client: BulletClient, body: int, link: int = BASE) -> np.ndarray:
     if link == BASE:
         position, orientation = client.getBasePositionAndOrientation(body)
     else:
-        position, orientation = client.getLinkState(body, link)[:2]
+        position, orientation = client.getLinkState(body, link, computeForwardKinematics=True)[:2]
     return np.concatenate([position, orientation]).astype(float)
 
 

@@ -31,6 +31,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from pybullet_utils.bullet_client import BulletClient
 
+from cw_server.sim.frames import frame_pose
 from cw_server.sim.shapes import Box, box_about_z, compound_shapes
 from cw_server.sim.world import TABLE_TOP_Z, Scene, World
 from cw_server.tasks.base import Task, TaskSpec, hand_down, start_open_handed
@@ -177,7 +178,7 @@ class ScrewingTask(Task):
 
     def axis_position(self, world: World) -> np.ndarray:
         """World position of the part frame (on the thread axis)."""
-        return np.array(world.client.getLinkState(self.body, PART_LINK)[0])
+        return frame_pose(world.client, self.body, PART_LINK)[:3]
 
     # --- episode ---------------------------------------------------------------------------------
 

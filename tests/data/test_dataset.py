@@ -194,3 +194,20 @@ def test_stored_actions_replayed_from_the_seed_reproduce_the_recording(collected
         assert env.task.completed(env.world)  # an episode ends where the expert completed
     finally:
         env.close()
+
+
+def test_any_frame_rerenders_exactly_from_its_stored_state(tmp_path):
+    from cw_server.data.collector import CollectConfig, collect
+
+    collect(CollectConfig(task=TASK, out=tmp_path / "d.zarr", episodes=1, modalities=(POINTCLOUD, FORCE),
+                          progress=False), stream=None)
+    episode = load_dataset(tmp_path / "d.zarr").episode(0)
+    env = make_env(TASK, modalities=(POINTCLOUD, FORCE))
+    try:
+        like = env.get_state()
+        for frame in (0, len(episode["state"]) // 2, len(episode["state"]) - 1):
+            obs, _ = env.reset(options={"state": SimState.from_vector(episode["state"][frame], like=like)})
+            for key in (POINTCLOUD, FORCE):
+                np.testing.assert_array_equal(obs[key], episode[key][frame], err_msg=f"{key} frame {frame}")
+    finally:
+        env.close()
