@@ -1,0 +1,204 @@
+"""CEM planner against a known analytic dynamics model (a test double of the world model,
+not of the planner): z = position, z_{t+1} = z_t + 0.05 a."""
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from cw_server.planning.cem import CEMConfig, CEMPlanner, PlanningModel, stream_seed, torch_threads
+
+GAIN = 0.05
+
+
+class PointModel:
+    """Analytic world model of a point: obs {"position": (B, D)}; counts its calls."""
+
+    def __init__(self, dim: int = 2, gain: float = GAIN) -> None:
+        self.config = SimpleNamespace(modalities=("position",), action_dim=dim)
+        self.gain = gain
+        self.latent_size = self.planning_size = dim
+        self.encode_calls = 0
+        self.encoded_rows: list[int] = []
+        self.rollout_rows: list[int] = []
+
+    def encode(self, obs):
+        self.encode_calls += 1
+        self.encoded_rows.append(int(obs["position"].shape[0]))
+        return obs["position"].float()
+
+    def step(self, z, a):
+        return z + self.gain * a
+
+    def rollout(self, z0, actions):
+        self.rollout_rows.append(int(actions.shape[0]))
+        return z0[:, None] + self.gain * torch.cumsum(actions, dim=1)
+
+    def planning_latent(self, z):
+        return z
+
+
+def obs_of(position) -> dict[str, np.ndarray]:
+    return {"position": np.asarray(position, dtype=np.float32)}
+
+
+def closed_loop(planner: CEMPlanner, start, goal, steps: int) -> tuple[np.ndarray, list[np.ndarray], list[float]]:
+    """Execute the planner on the true point dynamics; return final position, actions, costs."""
+    position = np.asarray(start, dtype=np.float32)
+    planner.reset(obs_of(goal))
+    actions, costs = [], []
+    for _ in range(steps):
+        action = planner.plan(obs_of(position))
+        actions.append(action)
+        costs.append(float(planner.last_result.cost[0]))
+        position = position + GAIN * np.clip(action, -1, 1)
+    return position, actions, costs
+
+
+GOAL6 = np.array([0.3, -0.2, 0.15, 0.1, -0.25, 0.05], dtype=np.float32)
+
+
+def test_protocol_and_config_validation():
+    assert isinstance(PointModel(), PlanningModel)
+    assert CEMConfig() == CEMConfig(samples=100, elites=8, iterations=4, horizon=6, initial_std=1.0)
+    for bad in ({"elites": 101}, {"elites": 0}, {"iterations": 0}, {"horizon": 0}, {"min_std": 2.0},
+                {"momentum": 1.0}, {"warm_start": "shift"}, {"seed": -1}):
+        with pytest.raises(ValueError):
+            CEMConfig(**bad)
+    planner = CEMPlanner(PointModel())
+    with pytest.raises(RuntimeError):
+        planner.plan(obs_of([0, 0]))
+
+
+def test_closed_loop_reaches_the_goal_within_budget():
+    # 0.3 m along the longest axis at 0.05 per step: at least 6 steps; budget 30
+    planner = CEMPlanner(PointModel(dim=6), CEMConfig(seed=3))
+    final, actions, costs = closed_loop(planner, np.zeros(6), GOAL6, steps=30)
+    assert np.linalg.norm(final - GOAL6) < 0.02
+    assert all(a.shape == (6,) and a.dtype == np.float32 and np.all(np.abs(a) <= 1) for a in actions)
+    assert costs[-1] < 1e-3 < costs[0]
+
+
+def test_more_iterations_and_elite_selection_lower_the_cost():
+    start, goal = np.zeros(6), GOAL6
+
+    def mean_cost(**overrides) -> float:
+        costs = []
+        for seed in range(10):
+            planner = CEMPlanner(PointModel(dim=6), CEMConfig(seed=seed, **overrides))
+            planner.reset(obs_of(goal))
+            planner.plan(obs_of(start))
+            costs.append(float(planner.last_result.cost[0]))
+        return float(np.mean(costs))
+
+    one, four = mean_cost(iterations=1), mean_cost(iterations=4)
+    no_selection = mean_cost(elites=100)  # refit to every sample: no selection pressure
+    assert four < 0.5 * one
+    assert four < 0.5 * no_selection
+
+
+def test_warm_start_is_the_previous_mean_shifted_by_one_step():
+    for mode in ("repeat", "zero", "none"):
+        planner = CEMPlanner(PointModel(dim=2), CEMConfig(warm_start=mode, seed=1))
+        planner.reset(obs_of([0.2, -0.1]))
+        planner.plan(obs_of([0.0, 0.0]))
+        first = planner.last_result
+        assert np.array_equal(first.initial_mean, np.zeros((1, 6, 2), np.float32))
+        assert np.array_equal(planner.mean, first.mean)
+        planner.plan(obs_of([0.01, 0.0]))
+        second = planner.last_result.initial_mean[0]
+        previous = first.mean[0]
+        if mode == "none":
+            assert np.array_equal(second, np.zeros_like(previous))
+        else:
+            tail = previous[-1] if mode == "repeat" else np.zeros(2, np.float32)
+            assert np.array_equal(second, np.vstack([previous[1:], tail]))
+        assert np.array_equal(planner.last_result.actions[0], planner.last_result.mean[0, 0])
+        # reset starts the next episode from zeros again
+        planner.reset(obs_of([0.2, -0.1]))
+        assert np.array_equal(planner.mean, np.zeros((1, 6, 2), np.float32))
+
+
+def test_same_seed_same_actions_different_seed_different():
+    def episode(seed: int) -> np.ndarray:
+        planner = CEMPlanner(PointModel(dim=6), CEMConfig(seed=seed))
+        return np.stack(closed_loop(planner, np.zeros(6), GOAL6, steps=5)[1])
+
+    assert np.array_equal(episode(7), episode(7))
+    assert not np.allclose(episode(7), episode(8))
+    # replaying in the same planner after reset reproduces the episode too
+    planner = CEMPlanner(PointModel(dim=6), CEMConfig(seed=7))
+    first = np.stack(closed_loop(planner, np.zeros(6), GOAL6, steps=5)[1])
+    again = np.stack(closed_loop(planner, np.zeros(6), GOAL6, steps=5)[1])
+    assert np.array_equal(first, again) and np.array_equal(first, episode(7))
+
+
+def test_batched_planning_equals_one_by_one_with_the_same_streams():
+    starts = np.array([[0.0, 0.0], [0.3, -0.1], [-0.2, 0.2]], np.float32)
+    goals = np.array([[0.2, 0.1], [0.0, 0.0], [-0.3, -0.1]], np.float32)
+    config = CEMConfig(samples=50, elites=5, seed=11)
+
+    batch_model = PointModel()
+    batch = CEMPlanner(batch_model, config)
+    batch.reset_batch([obs_of(g) for g in goals])
+    assert batch.seeds == tuple(stream_seed(11, i) for i in range(3))
+    singles = []
+    for i, goal in enumerate(goals):
+        single = CEMPlanner(PointModel(), config)
+        single.reset(obs_of(goal), stream=i)
+        singles.append(single)
+
+    positions = starts.copy()
+    for step in range(4):
+        batched = batch.plan_batch({"position": positions})  # stacked-array form
+        assert batched.shape == (3, 2)
+        one_by_one = np.stack([s.plan(obs_of(p)) for s, p in zip(singles, positions)])
+        assert np.array_equal(batched, one_by_one)
+        assert np.array_equal(batch.last_result.cost, np.concatenate([s.last_result.cost for s in singles]))
+        positions = positions + GAIN * batched
+    # one encode per plan call and one rollout of N * samples candidates per iteration
+    assert batch_model.encoded_rows == [3] + [3] * 4
+    assert batch_model.rollout_rows == [3 * 50] * (4 * config.iterations)
+
+    # planning a subset leaves the others untouched and still matches the single planners
+    before = batch.mean[1].copy()
+    subset = batch.plan_batch([obs_of(positions[0]), obs_of(positions[2])], envs=[0, 2])
+    expected = np.stack([singles[0].plan(obs_of(positions[0])), singles[2].plan(obs_of(positions[2]))])
+    assert np.array_equal(subset, expected) and batch.last_result.envs == (0, 2)
+    assert np.array_equal(batch.mean[1], before)
+    with pytest.raises(ValueError):
+        batch.plan_batch([obs_of(positions[0])], envs=[0, 0])
+    with pytest.raises(RuntimeError):
+        batch.plan(obs_of(positions[0]))  # a 3-env planner needs plan_batch
+
+
+def test_goal_encoded_once_per_episode_observation_once_per_step():
+    model = PointModel(dim=6)
+    planner = CEMPlanner(model, CEMConfig(iterations=3))
+    closed_loop(planner, np.zeros(6), GOAL6, steps=7)
+    assert model.encode_calls == 1 + 7
+    assert model.encoded_rows == [1] * 8
+    assert model.rollout_rows == [100] * (7 * 3)
+    closed_loop(planner, np.zeros(6), GOAL6, steps=2)  # a second episode: one more goal encode
+    assert model.encode_calls == 8 + 1 + 2
+
+
+def test_momentum_slows_the_refit():
+    def spread(momentum: float) -> float:
+        planner = CEMPlanner(PointModel(dim=6), CEMConfig(momentum=momentum, seed=0))
+        planner.reset(obs_of(GOAL6))
+        planner.plan(obs_of(np.zeros(6)))
+        return float(planner.last_result.std.mean())
+
+    assert spread(0.0) < spread(0.5)
+
+
+def test_torch_threads_restores_the_setting():
+    before = torch.get_num_threads()
+    with torch_threads(1):
+        assert torch.get_num_threads() == 1
+    assert torch.get_num_threads() == before
+    with torch_threads(None):
+        assert torch.get_num_threads() == before
