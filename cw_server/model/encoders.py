@@ -11,7 +11,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from cw_client.modalities import FORCE_FIELD_SHAPE, FRONT, POINTCLOUD, WRIST
+from cw_client.modalities import FORCE_FIELD_SHAPE, POINTCLOUD
 
 from .config import ModelConfig
 
@@ -135,9 +135,10 @@ def visual_encoder(config: ModelConfig) -> nn.Module:
     """The encoder for config.visual."""
     if config.visual == POINTCLOUD:
         return PointNetEncoder(config.pointnet_widths, config.latent_dim)
-    if config.visual in (WRIST, FRONT):
-        return ImageEncoder(3, config.cnn_widths, config.image_size, config.latent_dim)
-    raise ValueError(f"no encoder for visual modality {config.visual!r}")
+    return ImageEncoder(3, config.cnn_widths, config.image_size, config.latent_dim)
+
+
+TACTILE_IMAGE_CHANNELS = {"rgb": 3, "depth": 1}
 
 
 def tactile_encoder(config: ModelConfig) -> nn.Module | None:
@@ -146,5 +147,5 @@ def tactile_encoder(config: ModelConfig) -> nn.Module | None:
         return None
     if config.tactile == "force_field":
         return ForceFieldEncoder(config.taxel_dim, config.latent_dim)
-    channels = {"rgb": 3, "depth": 1}[config.tactile]
-    return ImageEncoder(channels, config.cnn_widths, config.image_size, config.latent_dim)
+    return ImageEncoder(TACTILE_IMAGE_CHANNELS[config.tactile], config.cnn_widths, config.image_size,
+                        config.latent_dim)

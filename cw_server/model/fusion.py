@@ -107,14 +107,15 @@ class DimMatch(nn.Module):
         return self.norm(self.project(fused))
 
 
+FUSION_BUILDERS = {
+    "concat": lambda config, visual_dim, tactile_dim: ConcatFusion(),
+    "cross_attention": lambda config, visual_dim, tactile_dim: CrossAttentionFusion(
+        visual_dim, tactile_dim, config.latent_dim),
+    "gating": lambda config, visual_dim, tactile_dim: GatedFusion(visual_dim, tactile_dim),
+    "film": lambda config, visual_dim, tactile_dim: FiLMFusion(visual_dim, tactile_dim),
+}
+
+
 def build_fusion(config: ModelConfig, visual_dim: int, tactile_dim: int) -> nn.Module:
-    """The fusion module config.fusion names."""
-    if config.fusion == "concat":
-        return ConcatFusion()
-    if config.fusion == "cross_attention":
-        return CrossAttentionFusion(visual_dim, tactile_dim, config.latent_dim)
-    if config.fusion == "gating":
-        return GatedFusion(visual_dim, tactile_dim)
-    if config.fusion == "film":
-        return FiLMFusion(visual_dim, tactile_dim)
-    raise ConfigError(f"unknown fusion {config.fusion!r}")
+    """The fusion module config.fusion names (one of config.FUSIONS)."""
+    return FUSION_BUILDERS[config.fusion](config, visual_dim, tactile_dim)

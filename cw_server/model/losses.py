@@ -75,10 +75,10 @@ def similarity_loss(latents: Tensor) -> Tensor:
 
 
 
-REGULARISERS = {"vc": vc_regulariser, "sigreg": sigreg_regulariser}
+REGULARISER_FUNCTIONS = {"vc": vc_regulariser, "sigreg": sigreg_regulariser}
 
 
 def regulariser_loss(name: str, latents: Tensor) -> Tensor:
     """The named regulariser on each time step's batch of latents (B, T, D), averaged over T."""
-    regulariser = REGULARISERS[name]
+    regulariser = REGULARISER_FUNCTIONS[name]
     return torch.stack([regulariser(latents[:, step]) for step in range(latents.shape[1])]).mean()

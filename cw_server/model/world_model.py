@@ -151,7 +151,7 @@ class WorldModel(nn.Module):
         for key in self.config.modalities:
             shape = MODALITY_SPECS[key].shape
             if tuple(obs[key].shape[1:]) != shape:
-                raise ValueError(f"{key} must be a batch (B, {', '.join(map(str, shape))}); got {tuple(obs[key].shape)}")
+                raise ValueError(f"{key} must be a batch (B, *{shape}); got {tuple(obs[key].shape)}")
 
     def encode_branches(self, obs: dict[str, Tensor]) -> tuple[Tensor, Tensor | None]:
         """Pre-fusion latents: visual (B, latent_dim) and tactile (B, latent_dim * fingers) or None."""
@@ -212,7 +212,8 @@ class WorldModel(nn.Module):
         obs = {key: batch["obs"][key] for key in self.config.modalities if key in batch["obs"]}
         for key, value in obs.items():
             if tuple(value.shape[:2]) != (batch_size, steps):
-                raise ValueError(f"obs[{key!r}] must start with (B, T) = {(batch_size, steps)}; got {tuple(value.shape)}")
+                raise ValueError(f"obs[{key!r}] must start with (B, T) = {(batch_size, steps)}; "
+                                 f"got {tuple(value.shape)}")
         visual, tactile = self.encode_branches({key: value.flatten(0, 1) for key, value in obs.items()})
         z = self.fuse(visual, tactile).unflatten(0, (batch_size, steps))
         both = self.config.regularise == "both" and tactile is not None
@@ -230,19 +231,22 @@ class WorldModel(nn.Module):
         return losses
 
 
-def parameter_count(config: ModelConfig) -> int:
-    """Trainable parameters of the model a config names (built on the meta device: no memory)."""
+def _meta_model(config: ModelConfig) -> WorldModel:
+    """The model built on the meta device: shapes without memory or initialisation time."""
     with torch.device("meta"):
-        model = WorldModel(config)
-    return sum(p.numel() for p in model.parameters())
+        return WorldModel(config)
+
+
+def parameter_count(config: ModelConfig) -> int:
+    """Trainable parameters of the model a config names."""
+    return sum(p.numel() for p in _meta_model(config).parameters())
 
 
 def parameter_table(configs: Iterable[ModelConfig]) -> str:
     """Markdown table of latent size and parameter count per configuration."""
     rows = ["| visual | tactile | fusion | latent | parameters |", "|---|---|---|---:|---:|"]
     for config in configs:
-        with torch.device("meta"):
-            model = WorldModel(config)
+        model = _meta_model(config)
         count = sum(p.numel() for p in model.parameters())
         fusion = config.fusion + (" + Dim.-Match" if config.dim_match else "")
         rows.append(f"| {config.visual} | {config.tactile} | {fusion} | {model.latent_size} | {count / 1e6:.2f}M |")
