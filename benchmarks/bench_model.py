@@ -1,0 +1,120 @@
+"""World-model and planner figures (issue 4), all measured in this run:
+
+  * parameter counts of the 12 paper combinations at paper size, beside the paper's
+    reported ranges (point cloud 1.6M-5.4M, image models 14M+);
+  * planning latency per control step (CEM 100 x 8 elites x 4 iterations x horizon 6,
+    median and p95 over real insertion_usb observations) for point cloud + force field
+    and front + tactile RGB at paper size, beside one bare forward pass of the same model
+    (encode one observation + one rollout of the 100 x 6 batch) timed in the same run;
+    target: <= 50 ms median for point cloud + force field;
+  * training steps per second (batch 64, horizon 2) for the same models.
+
+    python benchmarks/bench_model.py [--threads 2] [--plans 30]
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from cw_client.modalities import FRONT, MODALITY_SPECS, POINTCLOUD, tactile_force_field_key, tactile_rgb_key
+from cw_server import make_env
+from cw_server.model.config import ModelConfig, paper_combinations
+from cw_server.model.world_model import WorldModel, parameter_count
+from cw_server.planning.cem import CEMConfig, CEMPlanner
+
+PAPER_RANGES = {"pointcloud": "1.6M-5.4M", "wrist": "14M+", "front": "14M+"}
+TIMED = {
+    "pointcloud + force_field": ModelConfig(visual=POINTCLOUD, tactile="force_field", action_dim=6),
+    "front + tactile_rgb": ModelConfig(visual=FRONT, tactile="rgb", action_dim=6),
+}
+
+
+def _observations(modalities: tuple[str, ...], count: int) -> list[dict[str, np.ndarray]]:
+    env = make_env("insertion_usb", modalities=modalities, seed=0)
+    try:
+        obs, _ = env.reset()
+        frames = [obs]
+        for _ in range(count - 1):
+            obs, *_ = env.step(np.array([0.0, 0.0, -0.3, 0.0, 0.0, 0.0]))
+            frames.append(obs)
+        return frames
+    finally:
+        env.close()
+
+
+def _percentiles(samples: list[float]) -> tuple[float, float]:
+    return float(np.median(samples)), float(np.percentile(samples, 95))
+
+
+def _latency(config: ModelConfig, plans: int) -> dict:
+    torch.manual_seed(0)
+    model = WorldModel(config).eval()
+    frames = _observations(config.modalities, plans + 1)
+    planner = CEMPlanner(model, CEMConfig())
+    planner.reset(frames[-1])
+    planner.plan(frames[0])  # warm-up
+    plan_ms = []
+    for obs in frames[:plans]:
+        start = time.perf_counter()
+        planner.plan(obs)
+        plan_ms.append((time.perf_counter() - start) * 1e3)
+    bare_ms = []
+    actions = torch.zeros(CEMConfig().samples, CEMConfig().horizon, config.action_dim)
+    with torch.inference_mode():
+        for obs in frames[:plans]:
+            batch = {k: torch.from_numpy(np.asarray(v)[None]) for k, v in obs.items()}
+            start = time.perf_counter()
+            z = model.encode(batch)
+            model.rollout(z.expand(actions.shape[0], -1), actions)
+            bare_ms.append((time.perf_counter() - start) * 1e3)
+    return {"plan": _percentiles(plan_ms), "bare": _percentiles(bare_ms), "latent": model.latent_size}
+
+
+def _training_rate(config: ModelConfig, steps: int = 3, batch: int = 64) -> float:
+    torch.manual_seed(0)
+    model = WorldModel(config).train()
+    optimizer = torch.optim.AdamW(model.parameters(), lr=1e-4, weight_decay=1e-4)
+    obs = {}
+    for key in config.modalities:
+        spec = MODALITY_SPECS[key]
+        shape = (batch, 3, *spec.shape)
+        obs[key] = (torch.randint(0, 256, shape, dtype=torch.uint8) if spec.dtype == np.uint8
+                    else torch.randn(shape))
+    data = {"obs": obs, "action": torch.rand(batch, 2, config.action_dim) * 2 - 1}
+    model.losses(data)["total"].backward()  # warm-up
+    start = time.perf_counter()
+    for _ in range(steps):
+        optimizer.zero_grad()
+        model.losses(data)["total"].backward()
+        optimizer.step()
+    return steps / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--plans", type=int, default=30)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    print("parameters at paper size (latent 512, IMPALA 16/32/32 at 256 px, PointNet 64-512, taxel MLP 64)")
+    print(f"{'visual':<12}{'none':>10}{'+depth':>10}{'+rgb':>10}{'+ff':>10}   paper")
+    configs = paper_combinations(6)
+    for row in range(3):
+        cells = configs[row * 4 : row * 4 + 4]
+        counts = "".join(f"{parameter_count(c) / 1e6:>9.2f}M" for c in cells)
+        print(f"{cells[0].visual:<12}{counts}   {PAPER_RANGES[cells[0].visual]}")
+    print()
+    print(f"planning latency per control step, {args.threads} threads, {args.plans} plans (ms)")
+    print(f"{'model':<26}{'latent':>7}{'plan median':>13}{'plan p95':>10}{'bare fwd median':>17}{'bare p95':>10}{'train steps/s':>15}")
+    for name, config in TIMED.items():
+        r = _latency(config, args.plans)
+        rate = _training_rate(config)
+        print(f"{name:<26}{r['latent']:>7}{r['plan'][0]:>13.1f}{r['plan'][1]:>10.1f}{r['bare'][0]:>17.1f}"
+              f"{r['bare'][1]:>10.1f}{rate:>15.2f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,41 @@
+"""Scoring a checkpoint: a real (tiny, untrained) model plans on real held-out pairs."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from cw_client.modalities import POINTCLOUD, tactile_force_field_key
+from cw_server.cli.main import main as cw_server
+from cw_server.data.pairs import OFFSETS
+from cw_server.model.checkpoint import save_checkpoint
+from cw_server.model.config import ModelConfig
+from cw_server.model.world_model import WorldModel
+from cw_server.planning.cem import CEMConfig
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    config = ModelConfig(visual=POINTCLOUD, tactile="force_field", action_dim=6, latent_dim=16, taxel_dim=8,
+                         pointnet_widths=(8, 16, 32))
+    return save_checkpoint(WorldModel(config), tmp_path_factory.mktemp("ckpt") / "model", {"note": "untrained"},
+                           task="insertion_usb")
+
+
+def test_evaluate_plays_a_slice_of_every_offset_and_writes_a_summary(checkpoint, tmp_path, capsys):
+    out = tmp_path / "summary.json"
+    assert cw_server(["evaluate", "--checkpoint", str(checkpoint), "--task", "insertion_usb",
+                      "--pairs-per-offset", "1", "--envs", "2", "--threads", "1", "--out", str(out)]) == 0
+    summary = json.loads(out.read_text())
+    assert set(summary["offsets"]) == {str(o) for o in OFFSETS}
+    assert all(row["pairs"] == 1 and 0.0 <= row["success_rate"] <= 1.0 for row in summary["offsets"].values())
+    assert len(summary["checkpoint_sha256"]) == 64 and summary["benchmark_version"].startswith("cw-bench-")
+    assert summary["cem"] == CEMConfig().to_dict()
+    assert "insertion_usb: success" in capsys.readouterr().out
+
+
+def test_evaluate_refuses_a_pickle_in_place_of_a_checkpoint(tmp_path, capsys):
+    bad = tmp_path / "model.pt"
+    bad.write_bytes(b"\x80\x04\x95\x00\x00\x00\x00\x00\x00\x00\x00.")
+    assert cw_server(["evaluate", "--checkpoint", str(bad), "--task", "insertion_usb", "--pairs-per-offset", "1"]) == 2
+    assert "cw-server evaluate" in capsys.readouterr().err
