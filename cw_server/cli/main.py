@@ -5,13 +5,15 @@ import sys
 
 from cw_client import __version__
 from cw_client.commands import Command, build_parser, run
-from cw_server.cli import collect, evaluate, pairs, render, tasks
+from cw_server.cli import collect, evaluate, pairs, render, rollout, tasks
 
 COMMANDS = {
     "render": Command("write a PNG per observation and a contact sheet", render.add_arguments, render.run),
     "tasks": Command("list the tasks with their benchmark pairs", tasks.add_arguments, tasks.run),
     "pairs": Command("rebuild or check the held-out initial-goal pairs", pairs.add_arguments, pairs.run),
     "evaluate": Command("score a world-model checkpoint on held-out pairs", evaluate.add_arguments, evaluate.run),
+    "rollout-eval": Command("latent prediction error vs horizon with true, zero and random actions",
+                            rollout.add_arguments, rollout.run),
     "collect": Command("record expert demonstrations into a resumable zarr dataset", collect.add_arguments, collect.run),
 }
 

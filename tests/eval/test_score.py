@@ -39,3 +39,17 @@ def test_evaluate_refuses_a_pickle_in_place_of_a_checkpoint(tmp_path, capsys):
     bad.write_bytes(b"\x80\x04\x95\x00\x00\x00\x00\x00\x00\x00\x00.")
     assert cw_server(["evaluate", "--checkpoint", str(bad), "--task", "insertion_usb", "--pairs-per-offset", "1"]) == 2
     assert "cw-server evaluate" in capsys.readouterr().err
+
+
+def test_rollout_eval_reports_errors_per_horizon_for_true_zero_and_random_actions(checkpoint, tmp_path, capsys):
+    from cw_server.data.collector import CollectConfig, collect
+
+    data = tmp_path / "heldout.zarr"
+    collect(CollectConfig(task="insertion_usb", out=data, episodes=1, modalities=(POINTCLOUD, tactile_force_field_key("right")),
+                          progress=False), stream=None)
+    assert cw_server(["rollout-eval", "--checkpoint", str(checkpoint), "--data", str(data), "--episodes", "1",
+                      "--horizon", "3", "--json"]) == 0
+    out = capsys.readouterr().out
+    report = json.loads(out[out.index("{"):])
+    assert report["horizon"] == 3 and set(report["mse"]) == {"true", "zero", "random"}
+    assert all(len(values) == 3 for values in report["mse"].values()) and report["windows"] > 0
