@@ -19,7 +19,7 @@ import time
 import numpy as np
 import torch
 
-from cw_client.modalities import FRONT, MODALITY_SPECS, POINTCLOUD, tactile_force_field_key, tactile_rgb_key
+from cw_client.modalities import FRONT, MODALITY_SPECS, POINTCLOUD
 from cw_server import make_env
 from cw_server.model.config import ModelConfig, paper_combinations
 from cw_server.model.world_model import WorldModel, parameter_count
