@@ -10,37 +10,29 @@ most the episode it was in.
 """
 from __future__ import annotations
 
-import importlib.metadata
-import importlib.util
 import json
 import os
-import platform
-import subprocess
 import sys
 import time
 from dataclasses import dataclass, fields, replace
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import TextIO
 
-import numcodecs
 import numpy as np
-import zarr
 
-from cw_client import __version__
 from cw_client.modalities import ALL_MODALITIES, validate_modalities
 from cw_server.data.dataset import (MANIFEST_NAME, DatasetError, DatasetWriter, chunk_frames, dataset_specs,
                                     read_manifest)
 from cw_server.data.rollout import run_expert_episode
 from cw_server.data.splits import Split, episode_seed
 from cw_server.env import ContactWorldEnv, make_env
+from cw_server import provenance
 from cw_server.paths import ASSETS_DIR
 from cw_server.sim.state import SimState
 
 MANIFEST_FORMAT = "contactworld-pybullet-demos"
 MANIFEST_VERSION = 1
 BENCHMARK_MANIFEST = ASSETS_DIR / "benchmark" / "MANIFEST.json"
-REPO_ROOT = Path(__file__).resolve().parents[2]
 LOCK_NAME = ".collect.lock"
 MAX_CONSECUTIVE_SKIPS = 50
 
@@ -78,38 +70,8 @@ def parse_modalities(text: str | None) -> tuple[str, ...]:
     return validate_modalities([part.strip() for part in text.split(",") if part.strip()])
 
 
-def _now() -> str:
-    return datetime.now(timezone.utc).isoformat(timespec="seconds")
-
-
-def _distribution_version(name: str) -> str | None:
-    try:
-        return importlib.metadata.version(name)
-    except importlib.metadata.PackageNotFoundError:
-        return None
-
-
-def _git(*args: str) -> str | None:
-    try:
-        result = subprocess.run(["git", *args], cwd=REPO_ROOT, capture_output=True, text=True, timeout=10)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return result.stdout.strip() if result.returncode == 0 else None
-
-
 def software_versions() -> dict:
-    dirty = _git("status", "--porcelain", "--untracked-files=no")
-    return {
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "pybullet": _distribution_version("pybullet"),
-        "zarr": zarr.__version__,
-        "numcodecs": numcodecs.__version__,
-        "torch": _distribution_version("torch") if importlib.util.find_spec("torch") else None,
-        "contactworld_pybullet": _distribution_version("contactworld-pybullet") or __version__,
-        "git_commit": _git("rev-parse", "HEAD"),
-        "git_dirty": None if dirty is None else bool(dirty),
-    }
+    return provenance.software_versions("numpy", "pybullet", "zarr", "numcodecs", "torch")
 
 
 def benchmark_version() -> str | None:
@@ -197,7 +159,7 @@ def _duration(seconds: float) -> str:
 def _new_manifest(config: CollectConfig, env: ContactWorldEnv, max_steps: int, target: int) -> dict:
     state = env.get_state()
     specs = dataset_specs(env.task.spec.action_dim, state.to_vector().size, config.modalities)
-    now = _now()
+    now = provenance.now()
     return {
         "format": MANIFEST_FORMAT,
         "format_version": MANIFEST_VERSION,
@@ -294,7 +256,7 @@ def collect(config: CollectConfig, stream: TextIO | None = sys.stderr) -> Collec
             leftover.unlink(missing_ok=True)
 
         manifest["target_episodes"] = target
-        manifest["sessions"].append({"started": _now(), "software": software_versions()})
+        manifest["sessions"].append({"started": provenance.now(), "software": software_versions()})
         manifest["software"] = manifest["sessions"][-1]["software"]
         base = episode_seed(config.split, 0)
         tried = manifest["episode_seeds"] + manifest["skipped_seeds"]
@@ -331,7 +293,7 @@ def collect(config: CollectConfig, stream: TextIO | None = sys.stderr) -> Collec
             stats["simulated_steps"] += steps
             stats["steps_per_second"] = round(stats["simulated_steps"] / stats["seconds"], 2) if stats["seconds"] else None
             mark = now
-            manifest["updated"] = _now()
+            manifest["updated"] = provenance.now()
             write_manifest(out, manifest)
             progress.update(len(manifest["episode_seeds"]), len(manifest["skipped_seeds"]), steps_counter[0],
                             force=True)

@@ -43,7 +43,6 @@ from __future__ import annotations
 
 import hashlib
 import hmac
-import importlib.metadata
 import io
 import json
 import math
@@ -52,17 +51,16 @@ import re
 import shutil
 import stat
 import struct
-import subprocess
 import tarfile
 import tempfile
 import zipfile
 from dataclasses import dataclass, fields
-from datetime import datetime, timezone
 from pathlib import Path, PurePosixPath
 from typing import Any
 
 import torch
 
+from cw_server import provenance
 from cw_server.model.config import ARCHITECTURE, CONFIG_VERSION, ConfigError, ModelConfig
 
 FORMAT = "contactworld-checkpoint"
@@ -186,32 +184,14 @@ def _model_of(model: torch.nn.Module) -> ModelConfig:
 # --- saving -------------------------------------------------------------------------------
 
 
-def _git_commit() -> str | None:
-    root = Path(__file__).resolve().parents[2]
-    try:
-        result = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return result.stdout.strip() if result.returncode == 0 else None
-
-
-def _version(name: str) -> str | None:
-    try:
-        return importlib.metadata.version(name)
-    except importlib.metadata.PackageNotFoundError:
-        return None
-
-
 def default_provenance() -> dict:
     """What save_checkpoint records unless the caller gives it: time and software versions."""
-    from cw_client import __version__
-
     return {
-        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "code_version": _version("contactworld-pybullet") or __version__,
-        "git_commit": _git_commit(),
+        "created": provenance.now(),
+        "code_version": provenance.code_version(),
+        "git_commit": provenance.git("rev-parse", "HEAD"),
         "torch": torch.__version__,
-        "safetensors": _version("safetensors"),
+        "safetensors": provenance.package_version("safetensors"),
     }
 
 
