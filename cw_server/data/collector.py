@@ -23,16 +23,15 @@ import numpy as np
 from cw_client.modalities import ALL_MODALITIES, validate_modalities
 from cw_server.data.dataset import (MANIFEST_NAME, DatasetError, DatasetWriter, chunk_frames, dataset_specs,
                                     read_manifest)
+from cw_server.data.pairs import read_manifest as read_benchmark_manifest
 from cw_server.data.rollout import run_expert_episode
 from cw_server.data.splits import Split, episode_seed
 from cw_server.env import ContactWorldEnv, make_env
 from cw_server import provenance
-from cw_server.paths import ASSETS_DIR
 from cw_server.sim.state import SimState
 
 MANIFEST_FORMAT = "contactworld-pybullet-demos"
 MANIFEST_VERSION = 1
-BENCHMARK_MANIFEST = ASSETS_DIR / "benchmark" / "MANIFEST.json"
 LOCK_NAME = ".collect.lock"
 MAX_CONSECUTIVE_SKIPS = 50
 
@@ -75,9 +74,9 @@ def software_versions() -> dict:
 
 
 def benchmark_version() -> str | None:
+    """The shipped benchmark's version, or None where no (readable) benchmark is shipped."""
     try:
-        with open(BENCHMARK_MANIFEST, encoding="utf-8") as f:
-            return json.load(f).get("benchmark_version")
+        return read_benchmark_manifest().get("benchmark_version")
     except (OSError, ValueError, AttributeError):
         return None
 
