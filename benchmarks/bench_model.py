@@ -26,9 +26,14 @@ from cw_server.model.world_model import WorldModel, parameter_count
 from cw_server.planning.cem import CEMConfig, CEMPlanner
 
 PAPER_RANGES = {"pointcloud": "1.6M-5.4M", "wrist": "14M+", "front": "14M+"}
+POINTCLOUD_FF = ModelConfig(visual=POINTCLOUD, tactile="force_field", action_dim=6)
+FRONT_RGB = ModelConfig(visual=FRONT, tactile="rgb", action_dim=6)
+# (model, rollout precision of the planner)
 TIMED = {
-    "pointcloud + force_field": ModelConfig(visual=POINTCLOUD, tactile="force_field", action_dim=6),
-    "front + tactile_rgb": ModelConfig(visual=FRONT, tactile="rgb", action_dim=6),
+    "pointcloud + force_field": (POINTCLOUD_FF, "float32"),
+    "pointcloud + force_field, bf16": (POINTCLOUD_FF, "bfloat16"),
+    "front + tactile_rgb": (FRONT_RGB, "float32"),
+    "front + tactile_rgb, bf16": (FRONT_RGB, "bfloat16"),
 }
 
 
@@ -49,11 +54,11 @@ def _percentiles(samples: list[float]) -> tuple[float, float]:
     return float(np.median(samples)), float(np.percentile(samples, 95))
 
 
-def _latency(config: ModelConfig, plans: int) -> dict:
+def _latency(config: ModelConfig, precision: str, plans: int) -> dict:
     torch.manual_seed(0)
     model = WorldModel(config).eval()
     frames = _observations(config.modalities, plans + 1)
-    planner = CEMPlanner(model, CEMConfig())
+    planner = CEMPlanner(model, CEMConfig(rollout_precision=precision))
     planner.reset(frames[-1])
     planner.plan(frames[0])  # warm-up
     plan_ms = []
@@ -108,11 +113,12 @@ def main() -> None:
         print(f"{cells[0].visual:<12}{counts}   {PAPER_RANGES[cells[0].visual]}")
     print()
     print(f"planning latency per control step, {args.threads} threads, {args.plans} plans (ms)")
-    print(f"{'model':<26}{'latent':>7}{'plan median':>13}{'plan p95':>10}{'bare fwd median':>17}{'bare p95':>10}{'train steps/s':>15}")
-    for name, config in TIMED.items():
-        r = _latency(config, args.plans)
-        rate = _training_rate(config)
-        print(f"{name:<26}{r['latent']:>7}{r['plan'][0]:>13.1f}{r['plan'][1]:>10.1f}{r['bare'][0]:>17.1f}"
+    print(f"{'model':<32}{'latent':>7}{'plan median':>13}{'plan p95':>10}{'bare fwd median':>17}{'bare p95':>10}{'train steps/s':>15}")
+    rates = {}
+    for name, (config, precision) in TIMED.items():
+        r = _latency(config, precision, args.plans)
+        rate = rates.setdefault(config, _training_rate(config))
+        print(f"{name:<32}{r['latent']:>7}{r['plan'][0]:>13.1f}{r['plan'][1]:>10.1f}{r['bare'][0]:>17.1f}"
               f"{r['bare'][1]:>10.1f}{rate:>15.2f}")
 
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from cw_server.eval.score import ScoreConfig, score_checkpoint, write_summary
 from cw_server.model.checkpoint import CheckpointError
-from cw_server.planning.cem import CEMConfig
+from cw_server.planning.cem import ROLLOUT_PRECISIONS, CEMConfig
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -17,12 +17,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--envs", type=int, default=4)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0, help="planner seed")
+    parser.add_argument("--rollout-precision", choices=ROLLOUT_PRECISIONS, default="float32",
+                        help="bfloat16: faster candidate rollouts on CPUs with AVX512-BF16")
     parser.add_argument("--out", type=Path, default=None, help="write the summary JSON here")
 
 
 def run(args: argparse.Namespace) -> int:
     config = ScoreConfig(task=args.task, pairs_per_offset=args.pairs_per_offset, envs=args.envs,
-                         threads=args.threads, cem=CEMConfig(seed=args.seed))
+                         threads=args.threads, cem=CEMConfig(seed=args.seed, rollout_precision=args.rollout_precision))
     done = [0]
 
     def progress(record) -> None:

@@ -224,3 +224,29 @@ def test_torch_threads_restores_the_setting():
     assert torch.get_num_threads() == before
     with torch_threads(None):
         assert torch.get_num_threads() == before
+
+
+def test_bfloat16_rollouts_plan_close_to_float32_with_a_real_world_model():
+    from cw_server.model.config import ModelConfig
+    from cw_server.model.world_model import WorldModel
+
+    torch.manual_seed(0)
+    model = WorldModel(ModelConfig(visual="pointcloud", tactile="force_field", action_dim=6, latent_dim=32,
+                                   taxel_dim=8, pointnet_widths=(8, 16, 32))).eval()
+    rng = np.random.default_rng(0)
+
+    def observation():
+        return {"pointcloud": rng.uniform(0, 1, (1024, 6)).astype(np.float32),
+                "tactile_force_field_right": rng.uniform(0, 1, (10, 14, 3)).astype(np.float32)}
+
+    goal, obs = observation(), observation()
+    results = {}
+    for precision in ("float32", "bfloat16"):
+        planner = CEMPlanner(model, CEMConfig(seed=3, rollout_precision=precision))
+        planner.reset(goal)
+        action = planner.plan(obs)
+        results[precision] = (action, float(planner.last_result.cost[0]))
+    assert np.isfinite(results["bfloat16"][0]).all() and results["bfloat16"][0].shape == (6,)
+    assert abs(results["bfloat16"][1] - results["float32"][1]) < 0.05 * results["float32"][1] + 1e-6
+    with pytest.raises(ValueError, match="rollout_precision"):
+        CEMConfig(rollout_precision="float16")
