@@ -64,28 +64,27 @@ class World:
         self.robot = Panda(client)
         self.scene = self._build_scene(client)
         self.controller = CartesianController(self.robot)
+        self._tracked = self._tracked_frames()
         self.motion_reference = self.tracked_poses()
         self.pad_forces = np.zeros(len(self.robot.fingers))
 
-    def tracked_frames(self) -> list[tuple[int, int]]:
-        """(body, link) of the frames whose motion over a control step the sensors use: the
-        gel pads, and the base and every link of each posed body (a nut turning on its
-        thread is a link)."""
+    def _tracked_frames(self) -> dict[tuple[int, int], int]:
+        """(body, link) -> row in `motion_reference` of the frames whose motion over a control
+        step the sensors use: the gel pads, and the base and every link of each posed body
+        (a nut turning on its thread is a link). Fixed once the world is built."""
         frames = [(self.robot.body, finger.gel) for finger in self.robot.fingers.values()]
         for body in self.scene.posed_bodies:
             frames += [(body, link) for link in range(-1, self.client.getNumJoints(body))]
-        return frames
+        return {frame: row for row, frame in enumerate(frames)}
 
     def tracked_poses(self) -> np.ndarray:
-        return np.array([frame_pose(self.client, body, link) for body, link in self.tracked_frames()])
+        return np.array([frame_pose(self.client, body, link) for body, link in self._tracked])
 
     def previous_pose(self, body: int, link: int) -> np.ndarray | None:
         """Pose of a tracked frame at the start of the last control step (None if untracked,
         i.e. a body that never moves)."""
-        frames = self.tracked_frames()
-        if (body, link) not in frames:
-            return None
-        return self.motion_reference[frames.index((body, link))]
+        row = self._tracked.get((body, link))
+        return None if row is None else self.motion_reference[row]
 
     def step(self, action: np.ndarray) -> None:
         """Apply a validated action and advance one control step."""

@@ -243,8 +243,8 @@ def _bulb() -> Task:
     for k in range(4):  # socket walls around a 28 x 28 mm bore
         angle = k * np.pi / 2
         base.append(box_about_z((wall, 0.028 + 2 * wall, socket_height - 0.006),
-                          ((0.014 + wall / 2) * np.cos(angle), (0.014 + wall / 2) * np.sin(angle),
-                           0.006 + (socket_height - 0.006) / 2), angle))
+                                ((0.014 + wall / 2) * np.cos(angle), (0.014 + wall / 2) * np.sin(angle),
+                                 0.006 + (socket_height - 0.006) / 2), angle))
     screw_height, neck_height, glass_height = 0.022, 0.012, 0.055
     part = polygon_prism(0.026, screw_height, 8, screw_height / 2)
     part += polygon_prism(0.032, neck_height, 8, screw_height + neck_height / 2)
