@@ -32,8 +32,10 @@ FRONT_RGB = ModelConfig(visual=FRONT, tactile="rgb", action_dim=6)
 TIMED = {
     "pointcloud + force_field": (POINTCLOUD_FF, "float32"),
     "pointcloud + force_field, bf16": (POINTCLOUD_FF, "bfloat16"),
+    "pointcloud + force_field, int8": (POINTCLOUD_FF, "int8"),
     "front + tactile_rgb": (FRONT_RGB, "float32"),
     "front + tactile_rgb, bf16": (FRONT_RGB, "bfloat16"),
+    "front + tactile_rgb, int8": (FRONT_RGB, "int8"),
 }
 
 

@@ -33,3 +33,14 @@ def hold(env, steps: int = 1) -> dict[str, np.ndarray]:
     for _ in range(steps):
         obs, *_ = env.step(np.zeros(env.action_space.shape))
     return obs
+
+
+@pytest.fixture(scope="module")
+def live_server(tmp_path_factory):
+    """One real server per test module on a free loopback port (tests/live_server.py)."""
+    from tests.live_server import LiveServer
+
+    server = LiveServer(tmp_path_factory.mktemp("server_state"))
+    server.start()
+    yield server
+    server.stop()

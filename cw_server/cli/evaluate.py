@@ -7,7 +7,8 @@ from pathlib import Path
 
 from cw_server.eval.score import ScoreConfig, score_checkpoint, write_summary
 from cw_server.model.checkpoint import CheckpointError
-from cw_server.planning.cem import ROLLOUT_PRECISIONS, CEMConfig
+from cw_server.planning.cem import CEMConfig
+from cw_server.planning.precision import ROLLOUT_PRECISIONS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -18,7 +19,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0, help="planner seed")
     parser.add_argument("--rollout-precision", choices=ROLLOUT_PRECISIONS, default="float32",
-                        help="bfloat16: faster candidate rollouts on CPUs with AVX512-BF16")
+                        help="candidate rollouts in bfloat16 (fast on AVX512-BF16 CPUs) or int8 (about 4x faster "
+                             "GRU steps); see cw_server/planning/precision.py")
     parser.add_argument("--out", type=Path, default=None, help="write the summary JSON here")
 
 

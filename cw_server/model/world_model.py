@@ -176,15 +176,18 @@ class WorldModel(nn.Module):
         """Raw observation batch (uint8 images, float32 otherwise) -> z (B, latent_size)."""
         return self.fuse(*self.encode_branches(obs))
 
-    def step(self, z: Tensor, action: Tensor) -> Tensor:
-        """One predictor step z_{t+1} = GRU(a_t, z_t); actions already in [-1, 1]."""
-        return self.predictor(action.to(z.dtype), z)
+    def step(self, z: Tensor, action: Tensor, predictor: nn.Module | None = None) -> Tensor:
+        """One predictor step z_{t+1} = GRU(a_t, z_t); actions already in [-1, 1].
+        `predictor` swaps in another cell with the same call signature (the planner's
+        int8 copy of the GRU); None uses the model's own."""
+        cell = self.predictor if predictor is None else predictor
+        return cell(action.to(z.dtype), z)
 
-    def rollout(self, z0: Tensor, actions: Tensor) -> Tensor:
+    def rollout(self, z0: Tensor, actions: Tensor, predictor: nn.Module | None = None) -> Tensor:
         """Autoregressive prediction: z0 (B, D), actions (B, H, A) -> latents (B, H, D)."""
         latents, z = [], z0
         for step in range(actions.shape[1]):
-            z = self.step(z, actions[:, step])
+            z = self.step(z, actions[:, step], predictor)
             latents.append(z)
         return torch.stack(latents, dim=1)
 

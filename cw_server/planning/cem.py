@@ -29,13 +29,14 @@ from __future__ import annotations
 
 import contextlib
 from dataclasses import asdict, dataclass
-from typing import Any, ContextManager, Iterator, Mapping, Protocol, Sequence, runtime_checkable
+from typing import Any, Iterator, Mapping, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 import torch
 
+from cw_server.planning.precision import ROLLOUT_PRECISIONS, candidate_rollout
+
 WARM_STARTS = ("repeat", "zero", "none")
-ROLLOUT_PRECISIONS = ("float32", "bfloat16")
 
 
 @runtime_checkable
@@ -72,9 +73,8 @@ class CEMConfig:
     # distance to the goal over the last 10 of 30 steps, 2-D, 10 seeds).
     warm_start: str = "zero"
     seed: int = 0
-    # The candidate rollouts (4 x 6 GRU steps on a 100 x D batch) dominate a plan. "bfloat16"
-    # runs them under CPU autocast: 2.2x faster GRU steps at width 1024 on CPUs with
-    # AVX512-BF16 (measured), slower on CPUs without it; costs are still summed in float32.
+    # The candidate rollouts dominate a plan: "float32", "bfloat16" (CPU autocast) or "int8"
+    # (dynamically quantised GRU weights); see cw_server.planning.precision for the trade-offs.
     rollout_precision: str = "float32"
 
     def __post_init__(self) -> None:
@@ -172,6 +172,7 @@ class CEMPlanner:
         self.action_dim = int(model.config.action_dim)
         if isinstance(model, torch.nn.Module):
             model.eval()
+        self._rollout = candidate_rollout(model, config.rollout_precision)
         self._goal: torch.Tensor | None = None  # (N, P)
         self._mean: torch.Tensor | None = None  # (N, H, A)
         self._generators: list[torch.Generator] = []
@@ -252,8 +253,7 @@ class CEMPlanner:
         for it in range(cfg.iterations):
             noise = torch.stack([torch.randn((S, H, A), generator=g) for g in generators])  # (n, S, H, A)
             candidates = (mean[:, None] + std[:, None] * noise).clamp_(-1.0, 1.0)
-            with self._rollout_precision(z0.device.type):
-                final = self.model.rollout(z0, candidates.reshape(n * S, H, A))[:, -1]  # one batch
+            final = self._rollout(z0, candidates.reshape(n * S, H, A))[:, -1]  # one batch
             predicted = self.model.planning_latent(final).float().reshape(n, S, -1)
             cost = ((predicted - goal) ** 2).sum(-1)  # (n, S)
             order = torch.argsort(cost, dim=1, stable=True)[:, :E]  # ties broken by sample index
@@ -268,11 +268,6 @@ class CEMPlanner:
             envs=tuple(rows), actions=mean[:, 0].numpy().astype(np.float32), cost=elite_cost[:, 0].numpy().copy(),
             elite_cost=elite_cost.mean(dim=1).numpy(), iteration_costs=iteration_costs.numpy(),
             initial_mean=initial_mean.numpy(), mean=mean.numpy().copy(), std=std.numpy().copy())
-
-    def _rollout_precision(self, device_type: str) -> ContextManager:
-        if self.config.rollout_precision == "bfloat16":
-            return torch.autocast(device_type, dtype=torch.bfloat16)
-        return contextlib.nullcontext()
 
     def _warm_start(self, previous: torch.Tensor) -> torch.Tensor:
         if self.config.warm_start == "none":

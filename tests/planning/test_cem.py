@@ -226,7 +226,7 @@ def test_torch_threads_restores_the_setting():
         assert torch.get_num_threads() == before
 
 
-def test_bfloat16_rollouts_plan_close_to_float32_with_a_real_world_model():
+def test_reduced_precision_rollouts_plan_close_to_float32_with_a_real_world_model():
     from cw_server.model.config import ModelConfig
     from cw_server.model.world_model import WorldModel
 
@@ -241,12 +241,21 @@ def test_bfloat16_rollouts_plan_close_to_float32_with_a_real_world_model():
 
     goal, obs = observation(), observation()
     results = {}
-    for precision in ("float32", "bfloat16"):
+    for precision in ("float32", "bfloat16", "int8"):
         planner = CEMPlanner(model, CEMConfig(seed=3, rollout_precision=precision))
         planner.reset(goal)
         action = planner.plan(obs)
         results[precision] = (action, float(planner.last_result.cost[0]))
-    assert np.isfinite(results["bfloat16"][0]).all() and results["bfloat16"][0].shape == (6,)
-    assert abs(results["bfloat16"][1] - results["float32"][1]) < 0.05 * results["float32"][1] + 1e-6
+    for precision in ("bfloat16", "int8"):
+        action, cost = results[precision]
+        assert np.isfinite(action).all() and action.shape == (6,)
+        assert abs(cost - results["float32"][1]) < 0.05 * results["float32"][1] + 1e-6
+    assert not np.array_equal(results["int8"][0], results["float32"][0])  # really a different rollout
+    assert model.predictor.weight_hh.dtype == torch.float32  # the model itself is untouched
     with pytest.raises(ValueError, match="rollout_precision"):
         CEMConfig(rollout_precision="float16")
+
+
+def test_int8_rollouts_refuse_a_model_without_a_gru_predictor():
+    with pytest.raises(ValueError, match="GRUCell"):
+        CEMPlanner(PointModel(), CEMConfig(rollout_precision="int8"))

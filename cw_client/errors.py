@@ -1,0 +1,88 @@
+"""Typed protocol errors, one class per google.rpc-style code.
+
+The server raises these to answer a request with `ok: false`; the client raises the same
+classes when such a reply arrives, so `except NotFound:` works on both sides of the wire.
+"""
+from __future__ import annotations
+
+
+class ProtocolError(Exception):
+    """A request that failed with a protocol error code; `retryable` tells a client
+    whether the same request may succeed later unchanged."""
+
+    code = "UNKNOWN"
+    retryable = False
+
+    def __init__(self, message: str, *, retryable: bool | None = None) -> None:
+        super().__init__(message)
+        self.message = message
+        if retryable is not None:
+            self.retryable = retryable
+
+    def to_wire(self) -> dict:
+        return {"code": self.code, "message": self.message, "retryable": bool(self.retryable)}
+
+
+class InvalidArgument(ProtocolError):
+    """The request itself is wrong (type, shape, range, missing field): fix it, do not retry."""
+    code = "INVALID_ARGUMENT"
+
+
+class NotFound(ProtocolError):
+    """A named task, session, upload or job does not exist (or has expired)."""
+    code = "NOT_FOUND"
+
+
+class FailedPrecondition(ProtocolError):
+    """The request is well formed but the state forbids it (stepping before reset or after done,
+    a different protocol major version, a result of an unfinished job)."""
+    code = "FAILED_PRECONDITION"
+
+
+class ResourceExhausted(ProtocolError):
+    """A limit is reached (sessions, uploads, message or upload size); may succeed later."""
+    code = "RESOURCE_EXHAUSTED"
+    retryable = True
+
+
+class Unimplemented(ProtocolError):
+    """The server does not know this op."""
+    code = "UNIMPLEMENTED"
+
+
+class Internal(ProtocolError):
+    """A server-side failure (a crashed simulation worker); the session, if any, is gone."""
+    code = "INTERNAL"
+
+
+class Unavailable(ProtocolError):
+    """The server is shutting down or did not answer; retrying later may work."""
+    code = "UNAVAILABLE"
+    retryable = True
+
+
+class DeadlineExceeded(ProtocolError):
+    """No reply within the client's timeout after all retries (raised client-side only)."""
+    code = "DEADLINE_EXCEEDED"
+    retryable = True
+
+
+class Cancelled(ProtocolError):
+    """The job was cancelled."""
+    code = "CANCELLED"
+
+
+ERROR_CLASSES: dict[str, type[ProtocolError]] = {
+    cls.code: cls for cls in (InvalidArgument, NotFound, FailedPrecondition, ResourceExhausted,
+                              Unimplemented, Internal, Unavailable, DeadlineExceeded, Cancelled)
+}
+
+
+def error_from_wire(error: dict) -> ProtocolError:
+    """The typed exception for a reply's `error` map (unknown codes give ProtocolError)."""
+    code = str(error.get("code", "UNKNOWN"))
+    cls = ERROR_CLASSES.get(code, ProtocolError)
+    exc = cls(str(error.get("message", "")), retryable=bool(error.get("retryable", cls.retryable)))
+    if cls is ProtocolError:
+        exc.code = code
+    return exc

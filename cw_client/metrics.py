@@ -1,0 +1,111 @@
+"""The standardised ContactWorld metrics: episode records -> metrics summary.
+
+Checkpoint jobs on the server and action-stream runs in a client (`cw play`) both score
+with this one function, so the same episodes always give the same numbers. It is pure
+numpy on plain dicts (the episode records of docs/protocol.md, section 6), which is why it
+lives in the thin client: the server imports it, never the other way round.
+"""
+from __future__ import annotations
+
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+
+FORMAT = "contactworld-metrics/1"
+ERROR_FIELDS = ("object_position_m", "object_orientation_deg", "ee_position_m", "ee_orientation_deg")
+RECORD_FIELDS = ("task", "pair", "offset", "budget", "seed", "steps", "success", "final_errors")
+
+
+def _mean_std(values: Sequence[float | None]) -> dict[str, float | None]:
+    """Mean and population std over seeds, ignoring seeds without a value (None)."""
+    present = [float(v) for v in values if v is not None]
+    if not present:
+        return {"mean": None, "std": None}
+    return {"mean": float(np.mean(present)), "std": float(np.std(present))}
+
+
+def _check(record: dict) -> None:
+    missing = [k for k in RECORD_FIELDS if k not in record]
+    if missing:
+        raise ValueError(f"episode record lacks {missing}: {sorted(record)}")
+
+
+def _offset_values(records: list[dict]) -> dict[str, float | None]:
+    """One seed's numbers for one offset: rates and averages over its pairs."""
+    solved = [r for r in records if r["success"]]
+    values: dict[str, float | None] = {
+        "success_rate": len(solved) / len(records),
+        "steps_to_success": float(np.mean([r["steps"] for r in solved])) if solved else None,
+    }
+    for key in ERROR_FIELDS:
+        values[key] = float(np.mean([r["final_errors"][key] for r in records]))
+    costs = [r["planning_cost"] for r in records if r.get("planning_cost") is not None]
+    values["planning_cost"] = float(np.mean(costs)) if costs else None
+    return values
+
+
+def summarise_episodes(records: Iterable[dict], *, submission: dict, benchmark: dict) -> dict[str, Any]:
+    """The metrics summary of docs/protocol.md section 6 (without `provenance`, which the
+    caller adds because only it knows what ran). `records` may cover several seeds; each
+    (seed, offset) cell is averaged over its pairs, then mean and std are taken over seeds,
+    and `overall` weighs every offset equally, as the paper reports."""
+    records = list(records)
+    if not records:
+        raise ValueError("no episode records to summarise")
+    for record in records:
+        _check(record)
+    seeds = sorted({int(r["seed"]) for r in records})
+    offsets = sorted({int(r["offset"]) for r in records})
+    cells = {(s, o): _offset_values([r for r in records if r["seed"] == s and r["offset"] == o])
+             for s in seeds for o in offsets
+             if any(r["seed"] == s and r["offset"] == o for r in records)}
+    fields = list(next(iter(cells.values())))
+    per_offset = {}
+    for offset in offsets:
+        by_seed = [cells[(s, offset)] for s in seeds if (s, offset) in cells]
+        pairs = len({r["pair"] for r in records if r["offset"] == offset})
+        per_offset[str(offset)] = {"pairs": pairs, **{f: _mean_std([c[f] for c in by_seed]) for f in fields}}
+    per_seed = []
+    for seed in seeds:
+        seed_cells = {o: cells[(seed, o)] for o in offsets if (seed, o) in cells}
+        rates = [c["success_rate"] for c in seed_cells.values()]
+        per_seed.append({"seed": seed, "success_rate": float(np.mean(rates)),
+                         "per_offset": {str(o): c for o, c in seed_cells.items()}})
+    overall = {"pairs": sum(v["pairs"] for v in per_offset.values())}
+    for field in fields:
+        # per seed: the equal-weight mean over offsets, then mean and std over seeds
+        seed_means = []
+        for seed in seeds:
+            values = [cells[(seed, o)][field] for o in offsets if (seed, o) in cells]
+            values = [v for v in values if v is not None]
+            seed_means.append(float(np.mean(values)) if values else None)
+        overall[field] = _mean_std(seed_means)
+    return {
+        "format": FORMAT,
+        "submission": dict(submission),
+        "benchmark": dict(benchmark),
+        "seeds": seeds,
+        "per_offset": per_offset,
+        "overall": overall,
+        "per_seed": per_seed,
+        "episodes": records,
+    }
+
+
+def table(summary: dict) -> str:
+    """A plain-text table of a summary: one row per offset plus the average."""
+    rows = [f"{'offset':>7} {'pairs':>6} {'success':>14} {'steps to success':>17} {'obj pos err':>12} "
+            f"{'obj rot err':>12} {'ee pos err':>11}"]
+
+    def row(name: str, cell: dict) -> str:
+        rate = cell["success_rate"]
+        steps = cell["steps_to_success"]["mean"]
+        return (f"{name:>7} {cell['pairs']:>6} {100 * rate['mean']:>8.1f} ± {100 * rate['std']:>3.1f}% "
+                f"{'-' if steps is None else f'{steps:.1f}':>17} "
+                f"{100 * cell['object_position_m']['mean']:>10.1f}cm {cell['object_orientation_deg']['mean']:>10.1f}° "
+                f"{100 * cell['ee_position_m']['mean']:>9.1f}cm")
+
+    for offset, cell in summary["per_offset"].items():
+        rows.append(row(offset, cell))
+    rows.append(row("all", summary["overall"]))
+    return "\n".join(rows)

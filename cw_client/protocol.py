@@ -1,0 +1,154 @@
+"""Protocol v1 wire codec: the one definition of the format (docs/protocol.md).
+
+Every message is one ZeroMQ frame holding one msgpack map. Arrays travel as plain maps
+{dtype, shape, data} with an allow-listed little-endian dtype code and raw bytes whose
+length must match the shape; msgpack extension types are refused and nothing is pickled,
+so a peer in any language can produce and check every message. The server imports this
+module, so client and server can never disagree on the format.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from cw_client.errors import FailedPrecondition, InvalidArgument
+
+PROTOCOL_MAJOR = 1
+PROTOCOL_MINOR = 0
+PROTOCOL_VERSION = f"{PROTOCOL_MAJOR}.{PROTOCOL_MINOR}"
+DEFAULT_ADDRESS = "tcp://127.0.0.1:5555"
+MAX_MESSAGE_BYTES = 64 * 1024 * 1024  # the server's ZMQ_MAXMSGSIZE; docs/protocol.md "Limits"
+MAX_ARRAY_DIMS = 8
+
+# dtype code -> numpy dtype. Codes are numpy's array-interface strings: byte order first
+# ('<' little endian, '|' not applicable), then kind and size in bytes.
+DTYPES: dict[str, np.dtype] = {code: np.dtype(code) for code in (
+    "|b1", "|u1", "|i1", "<u2", "<i2", "<u4", "<i4", "<u8", "<i8", "<f2", "<f4", "<f8")}
+ARRAY_KEYS = frozenset(("dtype", "shape", "data"))
+REQUEST_KEYS = frozenset(("v", "id", "op", "session", "body"))
+
+
+def dtype_code(dtype: np.dtype) -> str:
+    """The wire code of a numpy dtype (big-endian inputs are converted by the encoder)."""
+    dtype = np.dtype(dtype).newbyteorder("<") if np.dtype(dtype).byteorder == ">" else np.dtype(dtype)
+    code = dtype.str
+    if code not in DTYPES:
+        raise InvalidArgument(f"dtype {dtype} cannot travel; allowed: {sorted(DTYPES)}")
+    return code
+
+
+def encode_array(array: np.ndarray) -> dict:
+    array = np.asarray(array)
+    code = dtype_code(array.dtype)
+    data = np.ascontiguousarray(array, dtype=DTYPES[code]).tobytes()
+    return {"dtype": code, "shape": list(array.shape), "data": data}
+
+
+def decode_array(value: dict) -> np.ndarray:
+    """A checked, writable ndarray from a {dtype, shape, data} map; InvalidArgument otherwise."""
+    code, shape, data = value["dtype"], value["shape"], value["data"]
+    if not isinstance(code, str) or code not in DTYPES:
+        raise InvalidArgument(f"array dtype {code!r} is not allowed; allowed: {sorted(DTYPES)}")
+    if (not isinstance(shape, (list, tuple)) or len(shape) > MAX_ARRAY_DIMS
+            or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape)):
+        raise InvalidArgument(f"array shape must be a list of at most {MAX_ARRAY_DIMS} non-negative ints; got {shape!r}")
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise InvalidArgument("array data must be msgpack bin (raw bytes)")
+    dtype = DTYPES[code]
+    expected = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    if len(data) != expected:
+        raise InvalidArgument(f"array data holds {len(data)} bytes; shape {list(shape)} of {code} needs {expected}")
+    return np.frombuffer(bytes(data), dtype=dtype).reshape(shape).copy()
+
+
+def _to_wire(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return encode_array(obj)
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, dict):
+        return {str(k): _to_wire(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_to_wire(v) for v in obj]
+    return obj
+
+
+def _from_wire(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        if obj.keys() == ARRAY_KEYS:
+            return decode_array(obj)
+        return {k: _from_wire(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_from_wire(v) for v in obj]
+    return obj
+
+
+def _refuse_extension(code: int, data: bytes) -> Any:
+    raise InvalidArgument(f"msgpack extension types are not part of the protocol (got type {code})")
+
+
+def pack(obj: Any) -> bytes:
+    """Python object (numpy arrays anywhere inside) -> one msgpack frame."""
+    return msgpack.packb(_to_wire(obj), use_bin_type=True)
+
+
+def unpack(frame: bytes, *, max_bytes: int = MAX_MESSAGE_BYTES) -> Any:
+    """One msgpack frame -> Python object with arrays decoded; InvalidArgument for anything
+    that is not exactly one well-formed msgpack value within the limits."""
+    if len(frame) > max_bytes:
+        raise InvalidArgument(f"message of {len(frame)} bytes exceeds the {max_bytes}-byte limit")
+    try:
+        obj = msgpack.unpackb(frame, raw=False, strict_map_key=True, ext_hook=_refuse_extension,
+                              use_list=True)
+    except InvalidArgument:
+        raise
+    except (ValueError, TypeError, msgpack.UnpackException, msgpack.ExtraData) as exc:
+        raise InvalidArgument(f"not a single msgpack value: {type(exc).__name__}: {exc}") from None
+    return _from_wire(obj)
+
+
+def request(op: str, body: dict | None = None, *, request_id: str, session: str | None = None) -> dict:
+    """A request envelope; `request_id` must be unique per client (retries reuse it)."""
+    message = {"v": PROTOCOL_MAJOR, "id": request_id, "op": op, "body": body or {}}
+    if session is not None:
+        message["session"] = session
+    return message
+
+
+def reply_ok(request_id: Any, body: dict | None = None) -> dict:
+    return {"v": PROTOCOL_MAJOR, "id": request_id, "ok": True, "body": body or {}}
+
+
+def reply_error(request_id: Any, error: dict) -> dict:
+    return {"v": PROTOCOL_MAJOR, "id": request_id, "ok": False, "error": error}
+
+
+def check_request(message: Any) -> dict:
+    """The envelope's fields validated (types, version); typed errors otherwise."""
+    if not isinstance(message, dict):
+        raise InvalidArgument(f"a request is a msgpack map; got {type(message).__name__}")
+    unknown = set(message) - REQUEST_KEYS
+    if unknown:
+        raise InvalidArgument(f"unknown envelope fields {sorted(unknown)}; allowed: {sorted(REQUEST_KEYS)}")
+    for key in ("v", "id", "op"):
+        if key not in message:
+            raise InvalidArgument(f"request lacks {key!r}")
+    v = message["v"]
+    if not isinstance(v, int) or isinstance(v, bool):
+        raise InvalidArgument(f"'v' must be the integer protocol major version; got {v!r}")
+    if v != PROTOCOL_MAJOR:
+        raise FailedPrecondition(f"protocol major version {v} is not supported; this server speaks {PROTOCOL_VERSION}")
+    if not isinstance(message["id"], (str, int)) or isinstance(message["id"], bool):
+        raise InvalidArgument("'id' must be a string or an integer")
+    if isinstance(message["id"], str) and not 0 < len(message["id"]) <= 128:
+        raise InvalidArgument("'id' strings must have 1 to 128 characters")
+    if not isinstance(message["op"], str):
+        raise InvalidArgument("'op' must be a string")
+    if "session" in message and not isinstance(message["session"], str):
+        raise InvalidArgument("'session' must be a string")
+    body = message.get("body", {})
+    if not isinstance(body, dict):
+        raise InvalidArgument(f"'body' must be a map; got {type(body).__name__}")
+    return {"v": v, "id": message["id"], "op": message["op"], "session": message.get("session"), "body": body}
