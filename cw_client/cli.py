@@ -1,7 +1,7 @@
 """`cw`: the client-side command line.
 
-So far it describes the observation modalities a ContactWorld environment can produce; the
-server commands (tasks, submit, play, ...) arrive with the ZeroMQ service.
+`cw modalities` describes the observation keys offline; the other commands talk to a
+ContactWorld server (cw_client/cli_commands/, one module each).
 """
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import json
 import sys
 
 from cw_client import __version__
+from cw_client.cli_commands import play, results, status, submit, tasks
 from cw_client.commands import Command, build_parser, run
 from cw_client.modalities import MODALITY_SPECS
 
@@ -30,6 +31,11 @@ def _modalities(args: argparse.Namespace) -> int:
 
 COMMANDS = {
     "modalities": Command("list observation keys with shape and dtype", _modalities_arguments, _modalities),
+    "tasks": tasks.COMMAND,
+    "submit": submit.COMMAND,
+    "status": status.COMMAND,
+    "results": results.COMMAND,
+    "play": play.COMMAND,
 }
 
 

@@ -28,8 +28,8 @@ class PoseErrors:
                 and self.ee_orientation_deg < ORIENTATION_TOLERANCE_DEG)
 
     def as_dict(self) -> dict[str, float]:
-        return {"object_position": self.object_position, "object_orientation_deg": self.object_orientation_deg,
-                "ee_position": self.ee_position, "ee_orientation_deg": self.ee_orientation_deg}
+        return {"object_position_m": self.object_position, "object_orientation_deg": self.object_orientation_deg,
+                "ee_position_m": self.ee_position, "ee_orientation_deg": self.ee_orientation_deg}
 
 
 def orientation_error_deg(q1: np.ndarray, q2: np.ndarray) -> float:

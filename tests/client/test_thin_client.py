@@ -14,6 +14,16 @@ def test_client_imports_neither_torch_nor_pybullet():
     assert result.returncode == 0, result.stdout
 
 
+def test_no_client_module_imports_torch_pybullet_gymnasium_or_the_server():
+    code = ("import pkgutil, importlib, sys, cw_client; "
+            "names = [m.name for m in pkgutil.walk_packages(cw_client.__path__, 'cw_client.')]; "
+            "[importlib.import_module(n) for n in names]; "
+            "bad = [m for m in ('torch', 'pybullet', 'gymnasium', 'cw_server') if m in sys.modules]; "
+            "print(len(names), bad); sys.exit(1 if bad or len(names) < 10 else 0)")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 0, result.stdout + result.stderr
+
+
 def test_cw_modalities_lists_the_six_observations_per_finger(capsys):
     from cw_client.cli import main
 

@@ -11,7 +11,7 @@ from cw_server.data.pairs import OFFSETS
 from cw_server.model.checkpoint import save_checkpoint
 from cw_server.model.config import ModelConfig
 from cw_server.model.world_model import WorldModel
-from cw_server.planning.cem import CEMConfig
+from cw_server.eval.evaluation import EvaluationSpec, evaluate_checkpoint
 
 
 @pytest.fixture(scope="module")
@@ -23,15 +23,44 @@ def checkpoint(tmp_path_factory):
 
 
 def test_evaluate_plays_a_slice_of_every_offset_and_writes_a_summary(checkpoint, tmp_path, capsys):
-    out = tmp_path / "summary.json"
+    out = tmp_path / "eval"
     assert cw_server(["evaluate", "--checkpoint", str(checkpoint), "--task", "insertion_usb",
                       "--pairs-per-offset", "1", "--envs", "2", "--threads", "1", "--out", str(out)]) == 0
-    summary = json.loads(out.read_text())
-    assert set(summary["offsets"]) == {str(o) for o in OFFSETS}
-    assert all(row["pairs"] == 1 and 0.0 <= row["success_rate"] <= 1.0 for row in summary["offsets"].values())
-    assert len(summary["checkpoint_sha256"]) == 64 and summary["benchmark_version"].startswith("cw-bench-")
-    assert summary["cem"] == CEMConfig().to_dict()
+    summary = json.loads((out / "metrics_summary.json").read_text())
+    assert summary["format"] == "contactworld-metrics/1"
+    assert set(summary["per_offset"]) == {str(o) for o in OFFSETS}
+    assert all(row["pairs"] == 1 and 0.0 <= row["success_rate"]["mean"] <= 1.0 for row in summary["per_offset"].values())
+    assert len(summary["submission"]["checkpoint_sha256"]) == 64
+    assert summary["benchmark"]["version"].startswith("cw-bench-")
+    assert summary["provenance"]["checkpoint_sha256"] == summary["submission"]["checkpoint_sha256"]
+    assert {"torch", "pybullet", "numpy", "git_commit", "started", "finished"} <= set(summary["provenance"])
+    assert len(summary["episodes"]) == 4 and all(e["steps"] >= 1 for e in summary["episodes"])
     assert "insertion_usb: success" in capsys.readouterr().out
+
+
+def test_a_killed_evaluation_resumes_to_the_same_records(checkpoint, tmp_path):
+    """An interrupted run (here: stopped after its first chunk) resumed in the same folder
+    ends with exactly the records of an uninterrupted run."""
+    spec = EvaluationSpec(task="insertion_usb", offsets=(12, 24), pairs_per_offset=1, envs=1, threads=1)
+    whole = evaluate_checkpoint(checkpoint, spec, tmp_path / "whole")
+    calls = []
+    assert evaluate_checkpoint(checkpoint, spec, tmp_path / "cut", should_stop=lambda: calls.append(1) or len(calls) > 1) is None
+    assert len((tmp_path / "cut" / "episodes.jsonl").read_text().splitlines()) == 1
+    with open(tmp_path / "cut" / "episodes.jsonl", "a") as f:
+        f.write('{"unit": 1, "rec')  # a line torn by a kill mid-write
+    resumed = evaluate_checkpoint(checkpoint, spec, tmp_path / "cut")
+    untimed = lambda episodes: [{k: v for k, v in e.items() if k != "plan_ms_median"} for e in episodes]  # noqa: E731
+    assert untimed(resumed["episodes"]) == untimed(whole["episodes"])
+    assert resumed["per_offset"] == whole["per_offset"]
+    with pytest.raises(ValueError, match="another spec"):
+        evaluate_checkpoint(checkpoint, EvaluationSpec(task="insertion_usb", offsets=(12,), pairs_per_offset=1),
+                            tmp_path / "cut")
+
+
+def test_evaluation_spec_refuses_bad_values():
+    for bad in ({"offsets": (13,)}, {"seeds": (-1,)}, {"pairs_per_offset": 0}, {"rollout_precision": "fp8"}, {"envs": 0}):
+        with pytest.raises(ValueError):
+            EvaluationSpec(task="insertion_usb", **bad)
 
 
 def test_evaluate_refuses_a_pickle_in_place_of_a_checkpoint(tmp_path, capsys):

@@ -99,8 +99,8 @@ def test_run_pair_records_a_closed_loop_episode(env, pairs):
     initial = pose_errors(SimState.from_vector(pair.initial_state, like=env.get_state()), pair.goal).as_dict()
     assert record.initial_errors == pytest.approx(initial, abs=1e-6)
     assert record.final_errors == record.errors[-1]
-    assert set(record.final_errors) == {"object_position", "object_orientation_deg", "ee_position", "ee_orientation_deg"}
-    assert record.success == (record.final_errors["object_position"] < 0.01 and record.final_errors["ee_position"] < 0.01
+    assert set(record.final_errors) == {"object_position_m", "object_orientation_deg", "ee_position_m", "ee_orientation_deg"}
+    assert record.success == (record.final_errors["object_position_m"] < 0.01 and record.final_errors["ee_position_m"] < 0.01
                               and record.final_errors["object_orientation_deg"] < 15
                               and record.final_errors["ee_orientation_deg"] < 15)
     data = json.loads(json.dumps(record.to_dict()))
@@ -130,14 +130,14 @@ def test_runner_renders_the_goal_restores_the_start_and_stops_at_success(env, pa
             # the held-out actions reach the goal within the offset: the runner stops there
             assert record.success and record.steps <= pair.offset < pair.budget
             assert len(planner.observations) == record.steps
-            assert record.final_errors["object_position"] < 0.01 and record.final_errors["ee_position"] < 0.01
+            assert record.final_errors["object_position_m"] < 0.01 and record.final_errors["ee_position_m"] < 0.01
             assert not any(pose_errors_ok(e) for e in record.errors[:-1])
     finally:
         fresh.close()
 
 
 def pose_errors_ok(errors: dict) -> bool:
-    return (errors["object_position"] < 0.01 and errors["ee_position"] < 0.01
+    return (errors["object_position_m"] < 0.01 and errors["ee_position_m"] < 0.01
             and errors["object_orientation_deg"] < 15 and errors["ee_orientation_deg"] < 15)
 
 

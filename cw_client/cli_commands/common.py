@@ -1,0 +1,75 @@
+"""What every server command shares: --server/--timeout, one Client, and errors printed as
+`error: CODE: message` with exit status 2 instead of a traceback."""
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Callable
+
+import zmq
+
+from cw_client import __version__
+from cw_client.client import Client
+from cw_client.commands import Command
+from cw_client.errors import ProtocolError
+from cw_client.jobs import JobFailed
+from cw_client.protocol import DEFAULT_ADDRESS
+
+EXIT_ERROR = 2
+
+Handler = Callable[[argparse.Namespace, Client], int]
+
+
+def int_list(text: str) -> list[int]:
+    """'12,24' -> [12, 24] (an argparse type)."""
+    try:
+        return [int(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+
+
+def positive_float(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
+    return value
+
+
+def no_arguments(parser: argparse.ArgumentParser) -> None:
+    """For commands whose only options are --server and --timeout."""
+
+
+def fail(code: str, message: str) -> int:
+    print(f"error: {code}: {message}", file=sys.stderr)
+    return EXIT_ERROR
+
+
+def server_command(help: str, add_arguments: Callable[[argparse.ArgumentParser], None], handler: Handler) -> Command:
+    """A Command whose handler gets a connected Client; protocol, job and local input errors
+    become one `error: CODE: message` line on stderr and exit status 2."""
+
+    def setup(parser: argparse.ArgumentParser) -> None:
+        add_arguments(parser)
+        parser.add_argument("--server", default=DEFAULT_ADDRESS, help=f"server address (default {DEFAULT_ADDRESS})")
+        parser.add_argument("--timeout", type=positive_float, default=30.0,
+                            help="seconds to wait for each reply before retrying (default 30)")
+
+    def run(args: argparse.Namespace) -> int:
+        try:
+            with Client(args.server, timeout_s=args.timeout, name=f"cw/{__version__}") as client:
+                return handler(args, client)
+        except (ProtocolError, JobFailed) as error:
+            return fail(error.code, str(error))
+        except FileNotFoundError as error:
+            return fail("NOT_FOUND", str(error))
+        except zmq.ZMQError as error:
+            return fail("INVALID_ARGUMENT", f"cannot connect to {args.server!r}: {error}")
+
+    return Command(help, setup, run)

@@ -1,0 +1,195 @@
+"""The ContactWorld protocol v1 client: one REQ socket, one method per op (docs/protocol.md).
+
+Lazy Pirate (the ZeroMQ guide's reliable request-reply): every request waits at most
+`timeout_s` for its reply; on timeout the REQ socket is closed and reopened, because a REQ
+socket that lost its reply can never send again, and the request is sent again with the
+**same id**. The server caches replies by id, so a retried `step` is not taken twice and a
+retried `open` opens no second session. After `retries` retries the call raises
+DeadlineExceeded. Every `ok: false` reply is raised as its typed exception (errors.py).
+
+Not thread-safe: a REQ socket carries one request at a time; use one Client per thread.
+"""
+from __future__ import annotations
+
+import itertools
+import secrets
+import time
+from typing import Any
+
+import numpy as np
+import zmq
+
+from cw_client.errors import DeadlineExceeded, InvalidArgument, error_from_wire
+from cw_client.protocol import DEFAULT_ADDRESS, PROTOCOL_VERSION, pack, request, unpack
+
+
+class Client:
+    """A connection to one ContactWorld server.
+
+    Methods return the reply `body` of their op exactly as docs/protocol.md section 5
+    describes it, so the document is the reference for every field."""
+
+    def __init__(self, address: str = DEFAULT_ADDRESS, *, timeout_s: float = 30.0, retries: int = 3,
+                 name: str = "cw-client") -> None:
+        if timeout_s <= 0 or retries < 0:
+            raise ValueError(f"timeout_s must be > 0 and retries >= 0; got {timeout_s}, {retries}")
+        self.address = address
+        self.timeout_s = float(timeout_s)
+        self.retries = int(retries)
+        self.name = name
+        # A random prefix keeps ids unique across processes: the server's reply cache is keyed by id.
+        self._id_prefix = secrets.token_hex(8)
+        self._counter = itertools.count(1)
+        self._context = zmq.Context.instance()
+        self._socket: zmq.Socket | None = None
+
+    # --- transport ---------------------------------------------------------------------
+
+    def _connect(self) -> zmq.Socket:
+        if self._socket is None:
+            sock = self._context.socket(zmq.REQ)
+            sock.setsockopt(zmq.LINGER, 0)  # a closed socket must not keep resending a dead request
+            sock.connect(self.address)
+            self._socket = sock
+        return self._socket
+
+    def _drop_socket(self) -> None:
+        if self._socket is not None:
+            self._socket.close()
+            self._socket = None
+
+    def next_id(self) -> str:
+        """A fresh request id: this client's random prefix and a counter."""
+        return f"{self._id_prefix}-{next(self._counter)}"
+
+    def call(self, op: str, body: dict | None = None, *, session: str | None = None) -> dict:
+        """Send one request and return its reply body; raises the reply's typed error, or
+        DeadlineExceeded when no reply came after all retries."""
+        request_id = self.next_id()
+        frame = pack(request(op, body, request_id=request_id, session=session))
+        for _attempt in range(self.retries + 1):
+            reply = self._exchange(frame, request_id)
+            if reply is not None:
+                if reply.get("ok") is True:
+                    return reply.get("body") or {}
+                raise error_from_wire(reply.get("error") or {})
+            self._drop_socket()
+        raise DeadlineExceeded(f"no reply from {self.address} to {op!r} (id {request_id}) within "
+                               f"{self.timeout_s:g} s, {self.retries + 1} attempts")
+
+    def _exchange(self, frame: bytes, request_id: str) -> dict | None:
+        """Send FRAME and wait up to timeout_s for the reply to REQUEST_ID; None on timeout.
+
+        A reply to another id (or one that is not a protocol map) is discarded and the same
+        request sent again on the same socket: the server answers a repeated id from its
+        cache, so this costs no second execution. An error reply with `id: null` is the
+        server refusing our frame itself, so it is returned as ours."""
+        sock = self._connect()
+        sock.send(frame)
+        deadline = time.monotonic() + self.timeout_s
+        while True:
+            remaining_ms = (deadline - time.monotonic()) * 1000
+            if remaining_ms <= 0 or not sock.poll(remaining_ms, zmq.POLLIN):
+                return None
+            reply = _decode_reply(sock.recv())
+            if reply is not None and (reply.get("id") == request_id
+                                      or (reply.get("id") is None and reply.get("ok") is False)):
+                return reply
+            sock.send(frame)
+
+    def close(self) -> None:
+        """Close the socket (the shared ZeroMQ context stays for other clients)."""
+        self._drop_socket()
+
+    def __enter__(self) -> "Client":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- server ------------------------------------------------------------------------
+
+    def hello(self) -> dict:
+        """Server and benchmark versions, the ops it knows and its limits."""
+        return self.call("hello", {"client": self.name, "protocol": PROTOCOL_VERSION})
+
+    def list_tasks(self) -> dict:
+        return self.call("list_tasks")
+
+    def task_spec(self, task: str, modalities: list[str] | tuple[str, ...] | None = None) -> dict:
+        return self.call("task_spec", _present(task=task, modalities=_list(modalities)))
+
+    def benchmark_info(self) -> dict:
+        return self.call("benchmark_info")
+
+    def ping(self, session: str | None = None) -> dict:
+        """Server time; with a session also its state, and the session's lease is renewed."""
+        return self.call("ping", session=session)
+
+    # --- sessions ------------------------------------------------------------------------
+
+    def open_session(self, task: str, offset: int, pair: int, *,
+                     modalities: list[str] | tuple[str, ...] | None = None, seed: int | None = None) -> dict:
+        """Open one episode of a benchmark pair; the body carries the session token."""
+        return self.call("open", _present(task=task, offset=int(offset), pair=int(pair),
+                                          modalities=_list(modalities), seed=None if seed is None else int(seed)))
+
+    def reset(self, session: str) -> dict:
+        return self.call("reset", session=session)
+
+    def step(self, session: str, action: Any) -> dict:
+        """One step; the action travels as a float32 array (the action spec's dtype)."""
+        try:
+            wire_action = np.asarray(action, dtype=np.float32)
+        except (TypeError, ValueError) as error:
+            raise InvalidArgument(f"action is not numeric: {error}") from None
+        return self.call("step", {"action": wire_action}, session=session)
+
+    def close_session(self, session: str) -> dict:
+        """End the session; the body's `record` is the episode record."""
+        return self.call("close", session=session)
+
+    # --- checkpoint jobs -----------------------------------------------------------------
+
+    def upload_begin(self, size: int, sha256: str) -> dict:
+        return self.call("upload_begin", {"size": int(size), "sha256": sha256})
+
+    def upload_chunk(self, upload: str, offset: int, data: bytes) -> dict:
+        return self.call("upload_chunk", {"upload": upload, "offset": int(offset), "data": bytes(data)})
+
+    def submit(self, upload: str, task: str, *, pairs_per_offset: int | None = None,
+               offsets: list[int] | None = None, seeds: list[int] | None = None, name: str | None = None,
+               rollout_precision: str | None = None) -> dict:
+        """Queue a checkpoint job for a complete upload; omitted options take the server's defaults."""
+        return self.call("submit", _present(upload=upload, task=task, pairs_per_offset=pairs_per_offset,
+                                            offsets=_list(offsets), seeds=_list(seeds), name=name,
+                                            rollout_precision=rollout_precision))
+
+    def job_status(self, job: str) -> dict:
+        return self.call("job_status", {"job": job})
+
+    def job_result(self, job: str) -> dict:
+        return self.call("job_result", {"job": job})
+
+    def cancel(self, job: str) -> dict:
+        return self.call("cancel", {"job": job})
+
+    def results(self) -> dict:
+        return self.call("results")
+
+
+def _decode_reply(frame: bytes) -> dict | None:
+    try:
+        reply = unpack(frame)
+    except InvalidArgument:
+        return None
+    return reply if isinstance(reply, dict) else None
+
+
+def _list(values: list | tuple | None) -> list | None:
+    return None if values is None else list(values)
+
+
+def _present(**fields: Any) -> dict:
+    """The fields that were given: an omitted option must not reach the server as nil."""
+    return {k: v for k, v in fields.items() if v is not None}

@@ -1,0 +1,185 @@
+"""The two ways to be scored: submit a checkpoint as a server job, or stream actions.
+
+A checkpoint job runs entirely on the server (it plans with the submitted world model); an
+action-stream run plays the benchmark pairs through sessions with a policy of the caller's
+and scores the episode records here, with the same `cw_client.metrics` function the server
+uses, so both kinds of summary are directly comparable.
+"""
+from __future__ import annotations
+
+import hashlib
+import io
+import platform
+import tarfile
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+import cw_client
+from cw_client.client import Client
+from cw_client.errors import Cancelled, DeadlineExceeded, InvalidArgument, NotFound
+from cw_client.metrics import summarise_episodes
+from cw_client.remote_env import RemoteEnv
+
+CHECKPOINT_MEMBERS = ("config.json", "model.safetensors")  # the canonical archive order
+
+Policy = Callable[[dict, dict], Any]
+
+
+class JobFailed(Exception):
+    """A checkpoint job ended in state `failed`; carries the server's message and log tail.
+
+    Not a ProtocolError: every request succeeded, it is the job's work that failed."""
+
+    code = "JOB_FAILED"
+
+    def __init__(self, status: dict) -> None:
+        self.job = status.get("job")
+        self.message = status.get("message") or "no message"
+        self.log_tail = list(status.get("log_tail") or [])
+        super().__init__("\n".join([f"job {self.job} failed: {self.message}", *self.log_tail]))
+
+
+# --- checkpoint jobs -------------------------------------------------------------------
+
+
+def checkpoint_archive(path: str | Path) -> bytes:
+    """The bytes to upload for PATH: a checkpoint folder as a plain ustar archive of
+    config.json then model.safetensors with fixed metadata (the server's canonical form, so
+    the sha256 is the one its results report), or an existing archive file as it is."""
+    path = Path(path)
+    if path.is_file():
+        return path.read_bytes()
+    if not path.is_dir():
+        raise FileNotFoundError(f"no checkpoint folder or archive at {path}")
+    missing = [name for name in CHECKPOINT_MEMBERS if not (path / name).is_file()]
+    if missing:
+        raise FileNotFoundError(f"checkpoint folder {path} lacks {missing}")
+    out = io.BytesIO()
+    with tarfile.open(fileobj=out, mode="w", format=tarfile.USTAR_FORMAT) as tf:
+        for name in CHECKPOINT_MEMBERS:
+            data = (path / name).read_bytes()
+            info = tarfile.TarInfo(name)
+            info.size = len(data)
+            info.mode, info.mtime, info.uid, info.gid, info.uname, info.gname = 0o644, 0, 0, 0, "", ""
+            tf.addfile(info, io.BytesIO(data))
+    return out.getvalue()
+
+
+def upload(client: Client, data: bytes) -> str:
+    """Upload DATA in chunks of the size the server asks for; returns the upload id."""
+    began = client.upload_begin(len(data), hashlib.sha256(data).hexdigest())
+    upload_id, chunk_bytes = began["upload"], int(began["chunk_bytes"])
+    for offset in range(0, len(data), chunk_bytes):
+        client.upload_chunk(upload_id, offset, data[offset:offset + chunk_bytes])
+    return upload_id
+
+
+def submit_checkpoint(client: Client, path: str | Path, task: str, *, pairs_per_offset: int | None = None,
+                      offsets: list[int] | None = None, seeds: list[int] | None = None, name: str | None = None,
+                      rollout_precision: str | None = None) -> str:
+    """Upload the checkpoint at PATH and queue its evaluation on TASK; returns the job id."""
+    upload_id = upload(client, checkpoint_archive(path))
+    return client.submit(upload_id, task, pairs_per_offset=pairs_per_offset, offsets=offsets, seeds=seeds,
+                         name=name, rollout_precision=rollout_precision)["job"]
+
+
+def wait(client: Client, job: str, *, poll_s: float = 1.0, on_progress: Callable[[dict], None] | None = None,
+         timeout_s: float | None = None) -> dict:
+    """Poll JOB until it ends and return its metrics summary. `on_progress` gets the status
+    whenever its state or progress changed. Raises JobFailed (with the log tail), Cancelled,
+    or DeadlineExceeded when `timeout_s` passed first."""
+    deadline = None if timeout_s is None else time.monotonic() + timeout_s
+    last = None
+    while True:
+        status = client.job_status(job)
+        seen = (status["state"], status["progress"]["done"], status["progress"]["total"])
+        if on_progress is not None and seen != last:
+            on_progress(status)
+        last = seen
+        if status["state"] == "done":
+            return client.job_result(job)["summary"]
+        if status["state"] == "failed":
+            raise JobFailed(status)
+        if status["state"] == "cancelled":
+            raise Cancelled(f"job {job} was cancelled" + (f": {status['message']}" if status.get("message") else ""))
+        if deadline is not None:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise DeadlineExceeded(f"job {job} still {status['state']} after {timeout_s:g} s")
+            time.sleep(min(poll_s, remaining))
+        else:
+            time.sleep(poll_s)
+
+
+# --- action streams ----------------------------------------------------------------------
+
+
+def benchmark_pairs(info: dict, task: str, offsets: list[int] | None, pairs_per_offset: int | None) -> dict[int, list[int]]:
+    """offset -> pair indices to play: the first `pairs_per_offset` of each offset (all by
+    default), as a checkpoint job selects them."""
+    if task not in info["tasks"]:
+        raise NotFound(f"unknown task {task!r}; known: {sorted(info['tasks'])}")
+    available = {int(entry["offset"]): int(entry["pairs"]) for entry in info["tasks"][task]}
+    chosen = sorted(available) if offsets is None else [int(o) for o in offsets]
+    unknown = [o for o in chosen if o not in available]
+    if unknown:
+        raise InvalidArgument(f"task {task!r} has no offsets {unknown}; it has {sorted(available)}")
+    if pairs_per_offset is not None and pairs_per_offset < 1:
+        raise InvalidArgument(f"pairs_per_offset must be >= 1; got {pairs_per_offset}")
+    return {o: list(range(available[o] if pairs_per_offset is None else min(pairs_per_offset, available[o])))
+            for o in chosen}
+
+
+def play_episode(client: Client, task: str, offset: int, pair: int, policy: Policy, *,
+                 seed: int = 0, modalities: list[str] | None = None) -> dict:
+    """Run POLICY on one pair until the episode is done; returns the server's record.
+
+    The policy sees (obs, info) with info holding `goal_obs`, `budget` and, after the first
+    step, the last step's `t`, `errors` and `success`."""
+    with RemoteEnv(client, task, offset, pair, modalities=modalities, seed=seed) as env:
+        obs, info = env.reset()
+        done = False
+        while not done:
+            obs, _reward, terminated, truncated, step_info = env.step(policy(obs, info))
+            info = {**info, **step_info}
+            done = terminated or truncated
+        return env.close()
+
+
+def play_benchmark(client: Client, task: str, policy: Policy, *, offsets: list[int] | None = None,
+                   pairs_per_offset: int | None = None, seed: int = 0, modalities: list[str] | None = None,
+                   on_record: Callable[[dict], None] | None = None, name: str | None = None) -> dict:
+    """Play the benchmark pairs of TASK with POLICY through sessions and return the metrics
+    summary (docs/protocol.md section 6) of the records the server's `close` returned.
+    `name` names the submission (default: the policy's name)."""
+    started, clock = _now(), time.perf_counter()
+    hello = client.hello()
+    info = client.benchmark_info()
+    pairs = benchmark_pairs(info, task, offsets, pairs_per_offset)
+    records = []
+    for offset, indices in pairs.items():
+        for pair in indices:
+            record = play_episode(client, task, offset, pair, policy, seed=seed, modalities=modalities)
+            records.append(record)
+            if on_record is not None:
+                on_record(record)
+    policy_name = getattr(policy, "__name__", type(policy).__name__)
+    summary = summarise_episodes(
+        records,
+        submission={"kind": "action_stream", "name": name or policy_name, "policy": policy_name},
+        benchmark={"version": info["version"], "task": task, "offsets": list(pairs),
+                   "pairs_per_offset": pairs_per_offset, "pairs": {str(o): v for o, v in pairs.items()}})
+    summary["provenance"] = {
+        "client_version": cw_client.__version__, "server_version": hello.get("server_version"),
+        "benchmark_version": hello.get("benchmark"), "python": platform.python_version(),
+        "numpy": np.__version__, "started": started, "finished": _now(),
+        "seconds": time.perf_counter() - clock}
+    return summary
+
+
+def _now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")

@@ -1,0 +1,204 @@
+"""Score a world-model checkpoint on held-out pairs by planning with it: the benchmark's job.
+
+The checkpoint is loaded in the safe format (no submitted code runs), environments are
+made with exactly the modalities the model consumes, and the selected pairs are played
+closed-loop with the CEM planner, once per planner seed. The result is the standard
+metrics summary (cw_client.metrics) plus provenance, so a checkpoint job and an
+action-stream run are scored by the same code.
+
+Crash safety: with an output folder, every finished chunk of episodes is appended to
+`episodes.jsonl` (flushed and fsynced) and a re-run with the same spec skips them, so a
+killed evaluation loses at most the chunk in flight. Chunks are the lockstep batches of
+`envs` consecutive pairs, so a resumed run plans exactly the batches an uninterrupted one
+does and ends with identical records.
+"""
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from cw_client.metrics import summarise_episodes
+from cw_server.data.pairs import OFFSETS, Pair, load_pairs, read_manifest
+from cw_server.eval.records import index_in_offset, wire_record
+from cw_server.env import make_env
+from cw_server.model.checkpoint import load_checkpoint
+from cw_server.planning.cem import CEMConfig, CEMPlanner
+from cw_server.planning.precision import ROLLOUT_PRECISIONS
+from cw_server.planning.runner import run_pairs_parallel
+from cw_server.provenance import now, software_versions
+
+EPISODES_FILE = "episodes.jsonl"
+SUMMARY_FILE = "metrics_summary.json"
+SPEC_FILE = "spec.json"
+
+
+@dataclass(frozen=True)
+class EvaluationSpec:
+    """What is evaluated: the pairs (offsets x first `pairs_per_offset`, None = all), the
+    planner seeds, and how (lockstep environments, torch threads, rollout precision)."""
+
+    task: str
+    offsets: tuple[int, ...] = OFFSETS
+    pairs_per_offset: int | None = None
+    seeds: tuple[int, ...] = (0,)
+    envs: int = 4
+    threads: int = 2
+    rollout_precision: str = "float32"
+    name: str | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "offsets", tuple(int(o) for o in self.offsets))
+        object.__setattr__(self, "seeds", tuple(int(s) for s in self.seeds))
+        problems = [
+            (not self.offsets or any(o not in OFFSETS for o in self.offsets) or len(set(self.offsets)) != len(self.offsets),
+             f"offsets must be distinct values of {OFFSETS}"),
+            (self.pairs_per_offset is not None and self.pairs_per_offset < 1, "pairs_per_offset must be >= 1 or None"),
+            (not self.seeds or any(s < 0 for s in self.seeds) or len(set(self.seeds)) != len(self.seeds),
+             "seeds must be distinct non-negative ints"),
+            (self.envs < 1, "envs must be >= 1"),
+            (self.threads < 1, "threads must be >= 1"),
+            (self.rollout_precision not in ROLLOUT_PRECISIONS, f"rollout_precision must be one of {ROLLOUT_PRECISIONS}"),
+        ]
+        for bad, message in problems:
+            if bad:
+                raise ValueError(f"{message}; got {self}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def pairs(self) -> list[Pair]:
+        """The selected pairs, offset by offset, each offset's first N in file order."""
+        pairs = load_pairs(self.task)
+        return [p for offset in self.offsets for p in pairs.with_offset(offset)[:self.pairs_per_offset]]
+
+    def chunks(self) -> list[tuple[int, list[Pair]]]:
+        """(planner seed, lockstep batch of pairs) units, in the order they are played."""
+        pairs = self.pairs()
+        return [(seed, pairs[i:i + self.envs]) for seed in self.seeds for i in range(0, len(pairs), self.envs)]
+
+    def wire_indices(self) -> dict[int, int]:
+        """Global pair index -> its wire index (position within its offset)."""
+        pairs = load_pairs(self.task)
+        return {p.index: index_in_offset(pairs, p) for p in self.pairs()}
+
+
+@dataclass
+class Progress:
+    done: int
+    total: int
+    last: dict | None = field(default=None)
+
+
+def _read_episodes(path: Path) -> list[dict]:
+    """Rows of a possibly torn episodes file: a partial last line (killed mid-write) is dropped."""
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            break
+    return rows
+
+
+def _append_rows(path: Path, rows: list[dict]) -> None:
+    with open(path, "a") as f:
+        for row in rows:
+            f.write(json.dumps(row) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _prepare_folder(out_dir: Path, spec: EvaluationSpec, sha256: str) -> dict[int, list[dict]]:
+    """Completed units of an earlier run of the same spec and checkpoint (or none)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    spec_path = out_dir / SPEC_FILE
+    identity = {"spec": spec.to_dict(), "checkpoint_sha256": sha256}
+    if spec_path.exists():
+        if json.loads(spec_path.read_text()) != json.loads(json.dumps(identity)):
+            raise ValueError(f"{out_dir} holds an evaluation of another spec or checkpoint; use a new folder")
+    else:
+        write_json(spec_path, identity)
+    units: dict[int, list[dict]] = {}
+    for row in _read_episodes(out_dir / EPISODES_FILE):
+        units.setdefault(int(row["unit"]), []).append(row["record"])
+    return units
+
+
+def evaluate_checkpoint(checkpoint: str | os.PathLike, spec: EvaluationSpec, out_dir: Path | None = None, *,
+                        on_progress: Callable[[Progress], None] | None = None,
+                        should_stop: Callable[[], bool] | None = None) -> dict | None:
+    """The metrics summary of `checkpoint` on `spec`; written to out_dir/metrics_summary.json
+    when given. Returns None when `should_stop()` turned true between chunks (cancelled)."""
+    loaded = load_checkpoint(checkpoint)
+    if loaded.task is not None and loaded.task != spec.task:
+        raise ValueError(f"the checkpoint was trained for task {loaded.task!r}, not {spec.task!r}")
+    started = now()
+    clock = time.perf_counter()
+    chunks = spec.chunks()
+    total = sum(len(pairs) for _, pairs in chunks)
+    units = _prepare_folder(out_dir, spec, loaded.sha256) if out_dir is not None else {}
+    finished = {u: rows for u, rows in units.items() if len(rows) == len(chunks[u][1])}
+    done = sum(len(rows) for rows in finished.values())
+    wire = spec.wire_indices()
+    envs = [make_env(spec.task, modalities=loaded.model.config.modalities) for _ in range(min(spec.envs, total))]
+    try:
+        for unit, (seed, pairs) in enumerate(chunks):
+            if unit in finished:
+                continue
+            if should_stop is not None and should_stop():
+                return None
+            planner = CEMPlanner(loaded.model, CEMConfig(seed=seed, rollout_precision=spec.rollout_precision))
+            played = run_pairs_parallel(envs, planner, pairs, threads=spec.threads)
+            records = [wire_record(r, seed=seed, pair=wire[p.index]) for r, p in zip(played, pairs)]
+            finished[unit] = records
+            if out_dir is not None:
+                _append_rows(out_dir / EPISODES_FILE, [{"unit": unit, "record": r} for r in records])
+            done += len(records)
+            if on_progress is not None:
+                on_progress(Progress(done=done, total=total, last=records[-1]))
+    finally:
+        for env in envs:
+            env.close()
+    records = [r for unit in range(len(chunks)) for r in finished[unit]]
+    summary = summarise_episodes(
+        records,
+        submission={"kind": "checkpoint", "name": spec.name or loaded.sha256[:12], "checkpoint_sha256": loaded.sha256},
+        benchmark=benchmark_block(spec.task, spec.offsets, spec.pairs_per_offset,
+                                  {o: [wire[p.index] for p in spec.pairs() if p.offset == o] for o in spec.offsets}))
+    summary["planner"] = {**CEMConfig(rollout_precision=spec.rollout_precision).to_dict(), "seeds": list(spec.seeds),
+                          "envs": spec.envs, "threads": spec.threads}
+    summary["provenance"] = provenance(started, time.perf_counter() - clock, checkpoint_sha256=loaded.sha256,
+                                       threads=spec.threads)
+    if out_dir is not None:
+        write_json(out_dir / SUMMARY_FILE, summary)
+    return summary
+
+
+def benchmark_block(task: str, offsets, pairs_per_offset: int | None, pairs: dict[int, list[int]]) -> dict:
+    """The `benchmark` part of a summary: what exactly was played."""
+    return {"version": read_manifest()["benchmark_version"], "task": task, "offsets": [int(o) for o in offsets],
+            "pairs_per_offset": pairs_per_offset, "pairs": {str(o): [int(i) for i in v] for o, v in pairs.items()}}
+
+
+def provenance(started: str, seconds: float, *, threads: int, checkpoint_sha256: str | None = None) -> dict:
+    """Where a summary came from: benchmark and code versions, packages, times."""
+    return {"benchmark_version": read_manifest()["benchmark_version"], "checkpoint_sha256": checkpoint_sha256,
+            **software_versions("numpy", "pybullet", "torch"), "started": started, "finished": now(),
+            "seconds": float(seconds), "threads": int(threads)}
+
+
+def write_json(path: Path, data: dict) -> None:
+    """Atomic JSON write: a reader sees the old file or the new one, never half of one."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(f".{path.name}.tmp")
+    with open(temporary, "w") as f:
+        f.write(json.dumps(data, indent=2) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+    temporary.replace(path)

@@ -1,0 +1,93 @@
+"""What the server can tell without simulating: tasks, specs and the benchmark's shape.
+
+Built once at start-up from the task registry and the pairs manifest; the answers to
+`list_tasks`, `task_spec` and `benchmark_info` never contain initial or goal states.
+"""
+from __future__ import annotations
+
+from functools import cached_property
+
+import numpy as np
+
+from cw_client.errors import InvalidArgument, NotFound
+from cw_client.modalities import ALL_MODALITIES, MODALITY_SPECS, validate_modalities
+from cw_server.data.pairs import BUDGETS, OFFSETS, read_manifest
+from cw_server.tasks.registry import TASKS, make_task
+
+DEFAULT_MODALITIES = ("pointcloud", "tactile_force_field_right")
+
+
+def observation_spec(modalities: tuple[str, ...]) -> dict:
+    """{key: {shape, dtype, low, high}}: images are 0..255, metres and newtons unbounded (nil)."""
+    spec = {}
+    for key in modalities:
+        m = MODALITY_SPECS[key]
+        bounded = m.dtype == np.uint8
+        spec[key] = {"shape": list(m.shape), "dtype": np.dtype(m.dtype).str,
+                     "low": 0 if bounded else None, "high": 255 if bounded else None}
+    return spec
+
+
+def check_modalities(value) -> tuple[str, ...]:
+    if value is None:
+        return DEFAULT_MODALITIES
+    if not isinstance(value, list) or not value or not all(isinstance(k, str) for k in value):
+        raise InvalidArgument(f"modalities must be a non-empty list of observation keys; got {value!r:.200}")
+    try:
+        return validate_modalities(value)
+    except ValueError as error:
+        raise InvalidArgument(str(error)) from None
+
+
+class Catalogue:
+    """Task and benchmark facts, validated lookups with typed errors."""
+
+    @cached_property
+    def manifest(self) -> dict:
+        return read_manifest()
+
+    @cached_property
+    def specs(self) -> dict:
+        return {task_id: make_task(task_id).spec for task_id in TASKS}
+
+    @property
+    def benchmark_version(self) -> str:
+        return self.manifest["benchmark_version"]
+
+    def task(self, value) -> str:
+        if not isinstance(value, str):
+            raise InvalidArgument(f"task must be a task id string; got {type(value).__name__}")
+        if value not in self.specs:
+            raise NotFound(f"no task {value!r:.100}; known: {sorted(self.specs)}")
+        return value
+
+    def offsets(self, task: str) -> list[dict]:
+        counts = self.manifest["tasks"][task]["pairs_per_offset"]
+        return [{"offset": o, "budget": BUDGETS[o], "pairs": int(counts[str(o)])} for o in OFFSETS]
+
+    def pair(self, task: str, offset, pair) -> tuple[int, int]:
+        """(offset, pair index) checked against the benchmark's counts."""
+        if not isinstance(offset, int) or isinstance(offset, bool) or offset not in OFFSETS:
+            raise InvalidArgument(f"offset must be one of {list(OFFSETS)}; got {offset!r:.50}")
+        count = int(self.manifest["tasks"][task]["pairs_per_offset"][str(offset)])
+        if not isinstance(pair, int) or isinstance(pair, bool) or not 0 <= pair < count:
+            raise InvalidArgument(f"pair must be an int in [0, {count}); got {pair!r:.50}")
+        return offset, pair
+
+    def action_spec(self, task: str) -> dict:
+        return {"shape": [self.specs[task].action_dim], "dtype": "<f4", "low": -1.0, "high": 1.0}
+
+    def list_tasks(self) -> dict:
+        return {"tasks": [{"id": s.task_id, "category": s.category, "description": s.randomisation,
+                           "action_dim": s.action_dim, "max_steps": s.max_episode_steps}
+                          for s in self.specs.values()]}
+
+    def task_spec(self, body: dict) -> dict:
+        task = self.task(body.get("task"))
+        modalities = ALL_MODALITIES if body.get("modalities") is None else check_modalities(body["modalities"])
+        return {"task": task, "action": self.action_spec(task), "observation": observation_spec(tuple(modalities)),
+                "offsets": self.offsets(task)}
+
+    def benchmark_info(self) -> dict:
+        return {"version": self.benchmark_version, "offsets": list(OFFSETS),
+                "tasks": {task: self.offsets(task) for task in self.specs}}

@@ -1,0 +1,34 @@
+"""Entry point of one evaluation job process: `python -m cw_server.service.job_worker FOLDER`.
+
+Reads FOLDER/job.json, evaluates FOLDER/checkpoint.tar with its spec (resuming from
+FOLDER/episodes.jsonl), writes progress.json after every chunk and metrics_summary.json
+at the end. Exit status 0 only with a summary written.
+"""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from cw_server.eval.evaluation import EvaluationSpec, Progress, evaluate_checkpoint, write_json
+
+
+def main(folder: str) -> int:
+    root = Path(folder)
+    job = json.loads((root / "job.json").read_text())
+    spec = EvaluationSpec(**{**job["spec"], "offsets": tuple(job["spec"]["offsets"]),
+                             "seeds": tuple(job["spec"]["seeds"])})
+    total = sum(len(pairs) for _, pairs in spec.chunks())
+
+    def progress(p: Progress) -> None:
+        write_json(root / "progress.json", {"done": p.done, "total": p.total})
+        print(f"{p.done}/{p.total} episodes", flush=True)
+
+    write_json(root / "progress.json", {"done": 0, "total": total})
+    evaluate_checkpoint(root / "checkpoint.tar", spec, root, on_progress=progress)
+    print("done", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1]))

@@ -1,0 +1,195 @@
+"""Checkpoint evaluation jobs: a durable queue on disk and one evaluation process per job.
+
+Each job is a folder state_dir/jobs/<id>/ holding job.json (its state, rewritten
+atomically on every transition), checkpoint.tar, and what the evaluation writes there:
+spec.json, episodes.jsonl (appended per chunk), progress.json and metrics_summary.json.
+Jobs run in their own process (`python -m cw_server.service.job_worker FOLDER`), so a
+crash or a cancel kills nothing else. Killing the server loses no finished result: on
+start, queued and running jobs are queued again and resume from their episodes file.
+"""
+from __future__ import annotations
+
+import json
+import secrets
+import subprocess
+import sys
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from cw_client.errors import Cancelled, FailedPrecondition, InvalidArgument, NotFound
+from cw_server.eval.evaluation import EvaluationSpec, write_json
+from cw_server.provenance import now
+
+QUEUED, RUNNING, DONE, FAILED, CANCELLED = "queued", "running", "done", "failed", "cancelled"
+FINAL = (DONE, FAILED, CANCELLED)
+LOG_TAIL_LINES = 20
+
+
+@dataclass
+class Job:
+    id: str
+    name: str
+    task: str
+    spec: dict
+    checkpoint_sha256: str
+    state: str = QUEUED
+    submitted: str = field(default_factory=now)
+    started: str | None = None
+    finished: str | None = None
+    message: str | None = None
+    success_rate: float | None = None
+
+
+def spec_from_body(body: dict, task: str, threads: int) -> EvaluationSpec:
+    """The evaluation a `submit` body asks for; InvalidArgument for anything malformed."""
+    def ints(key: str):
+        value = body.get(key)
+        if value is None:
+            return None
+        if not isinstance(value, list) or not all(isinstance(v, int) and not isinstance(v, bool) for v in value):
+            raise InvalidArgument(f"{key} must be a list of ints; got {value!r:.80}")
+        return tuple(value)
+
+    pairs = body.get("pairs_per_offset")
+    if pairs is not None and (not isinstance(pairs, int) or isinstance(pairs, bool)):
+        raise InvalidArgument(f"pairs_per_offset must be an int; got {pairs!r:.50}")
+    name = body.get("name")
+    if name is not None and (not isinstance(name, str) or not 0 < len(name) <= 100):
+        raise InvalidArgument("name must be a string of 1 to 100 characters")
+    precision = body.get("rollout_precision", "float32")
+    if not isinstance(precision, str):
+        raise InvalidArgument("rollout_precision must be a string")
+    arguments = {"task": task, "pairs_per_offset": pairs, "threads": threads, "rollout_precision": precision,
+                 "name": name}
+    for key in ("offsets", "seeds"):
+        if ints(key) is not None:
+            arguments[key] = ints(key)
+    try:
+        return EvaluationSpec(**arguments)
+    except ValueError as error:
+        raise InvalidArgument(str(error)) from None
+
+
+class JobQueue:
+    """Durable job records plus at most `parallel` running evaluation processes."""
+
+    def __init__(self, directory: Path, *, parallel: int = 1) -> None:
+        self.directory = directory
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self.parallel = parallel
+        self.jobs: dict[str, Job] = {}
+        self.running: dict[str, subprocess.Popen] = {}
+        for path in sorted(self.directory.glob("*/job.json")):
+            try:
+                job = Job(**json.loads(path.read_text()))
+            except (ValueError, TypeError):
+                continue  # a folder left by a crash before its first record: nothing was promised
+            if job.state == RUNNING:
+                job.state = QUEUED  # interrupted by a server stop: resume from its episodes file
+                self._save(job)
+            self.jobs[job.id] = job
+
+    def folder(self, job_id: str) -> Path:
+        return self.directory / job_id
+
+    def new_id(self) -> str:
+        return f"j-{secrets.token_hex(6)}"
+
+    def add(self, job: Job) -> None:
+        self._save(job)
+        self.jobs[job.id] = job
+
+    def _save(self, job: Job) -> None:
+        write_json(self.folder(job.id) / "job.json", asdict(job))
+
+    def get(self, job_id) -> Job:
+        if not isinstance(job_id, str) or job_id not in self.jobs:
+            raise NotFound(f"no job {job_id!r:.60}")
+        return self.jobs[job_id]
+
+    def status(self, job_id) -> dict:
+        job = self.get(job_id)
+        progress = {"done": 0, "total": None}
+        path = self.folder(job.id) / "progress.json"
+        if path.exists():
+            try:
+                progress = json.loads(path.read_text())
+            except ValueError:
+                pass
+        return {"job": job.id, "name": job.name, "task": job.task, "state": job.state, "progress": progress,
+                "submitted": job.submitted, "started": job.started, "finished": job.finished,
+                "message": job.message, "log_tail": self.log_tail(job.id)}
+
+    def log_tail(self, job_id: str) -> list[str]:
+        path = self.folder(job_id) / "log.txt"
+        if not path.exists():
+            return []
+        lines = path.read_text(errors="replace").splitlines()
+        return [line for line in lines if line.strip() and not line.startswith("argv[0]")][-LOG_TAIL_LINES:]
+
+    def result(self, job_id) -> dict:
+        job = self.get(job_id)
+        if job.state == CANCELLED:
+            raise Cancelled(f"job {job.id} was cancelled")
+        if job.state == FAILED:
+            raise FailedPrecondition(f"job {job.id} failed: {job.message}")
+        if job.state != DONE:
+            raise FailedPrecondition(f"job {job.id} is {job.state}; its result exists once it is done")
+        return {"summary": json.loads((self.folder(job.id) / "metrics_summary.json").read_text())}
+
+    def cancel(self, job_id) -> dict:
+        job = self.get(job_id)
+        if job.state not in FINAL:
+            process = self.running.pop(job.id, None)
+            if process is not None:
+                process.terminate()
+                process.wait(10)
+            self._finish(job, CANCELLED, "cancelled by request")
+        return {"job": job.id, "state": job.state}
+
+    def results(self) -> dict:
+        done = [j for j in self.jobs.values() if j.state == DONE]
+        done.sort(key=lambda j: (j.finished or "", j.id))
+        return {"results": [{"job": j.id, "name": j.name, "task": j.task, "checkpoint_sha256": j.checkpoint_sha256,
+                             "success_rate": j.success_rate, "finished": j.finished} for j in done]}
+
+    def _finish(self, job: Job, state: str, message: str | None) -> None:
+        job.state, job.message, job.finished = state, message, now()
+        if state == DONE:
+            summary = json.loads((self.folder(job.id) / "metrics_summary.json").read_text())
+            job.success_rate = summary["overall"]["success_rate"]["mean"]
+        self._save(job)
+
+    def tick(self) -> None:
+        """Reap finished processes and start queued jobs (called from the server loop)."""
+        for job_id, process in list(self.running.items()):
+            code = process.poll()
+            if code is None:
+                continue
+            del self.running[job_id]
+            job = self.jobs[job_id]
+            if code == 0 and (self.folder(job_id) / "metrics_summary.json").exists():
+                self._finish(job, DONE, None)
+            else:
+                tail = self.log_tail(job_id)
+                self._finish(job, FAILED, f"evaluation exited with status {code}: {tail[-1] if tail else 'no log'}")
+        queued = sorted((j for j in self.jobs.values() if j.state == QUEUED), key=lambda j: (j.submitted, j.id))
+        for job in queued[: max(0, self.parallel - len(self.running))]:
+            folder = self.folder(job.id)
+            with open(folder / "log.txt", "ab") as log:
+                self.running[job.id] = subprocess.Popen(
+                    [sys.executable, "-m", "cw_server.service.job_worker", str(folder)],
+                    stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+            job.state, job.started = RUNNING, job.started or now()
+            self._save(job)
+
+    def stop(self) -> None:
+        """Stop running evaluations; their jobs stay `running` on disk and resume on restart."""
+        for process in self.running.values():
+            process.terminate()
+        for process in self.running.values():
+            try:
+                process.wait(10)
+            except subprocess.TimeoutExpired:
+                process.kill()
+        self.running.clear()

@@ -1,0 +1,111 @@
+"""Chunked checkpoint uploads: sequential chunks into a file, checked by size and sha256.
+
+An upload lives in state_dir/uploads/<id>.part until a successful `submit` moves it into its job; an
+aborted one (the client vanished) is deleted after the idle timeout. A chunk that fails a
+check is not written, so a failed request changes nothing.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+import secrets
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from cw_client.errors import FailedPrecondition, InvalidArgument, NotFound, ResourceExhausted
+
+SHA256_PATTERN = re.compile(r"^[0-9a-f]{64}$")
+
+
+@dataclass
+class Upload:
+    id: str
+    path: Path
+    size: int
+    sha256: str
+    received: int = 0
+    digest: "hashlib._Hash" = field(default_factory=hashlib.sha256)
+    touched: float = field(default_factory=time.monotonic)
+
+    @property
+    def complete(self) -> bool:
+        return self.received == self.size
+
+
+class UploadStore:
+    def __init__(self, directory: Path, *, max_bytes: int, chunk_bytes: int, max_uploads: int = 16) -> None:
+        self.directory = directory
+        self.directory.mkdir(parents=True, exist_ok=True)
+        for stale in self.directory.glob("*.part"):  # uploads do not survive a restart
+            stale.unlink()
+        self.max_bytes, self.chunk_bytes, self.max_uploads = max_bytes, chunk_bytes, max_uploads
+        self.uploads: dict[str, Upload] = {}
+
+    def begin(self, body: dict) -> dict:
+        size, sha256 = body.get("size"), body.get("sha256")
+        if not isinstance(size, int) or isinstance(size, bool) or size < 1:
+            raise InvalidArgument(f"size must be a positive int; got {size!r:.50}")
+        if not isinstance(sha256, str) or not SHA256_PATTERN.match(sha256):
+            raise InvalidArgument("sha256 must be 64 lower-case hex digits")
+        if size > self.max_bytes:
+            raise ResourceExhausted(f"upload of {size} bytes exceeds the {self.max_bytes}-byte limit", retryable=False)
+        if len(self.uploads) >= self.max_uploads:
+            raise ResourceExhausted(f"{self.max_uploads} uploads are already in progress")
+        upload_id = f"u-{secrets.token_hex(8)}"
+        path = self.directory / f"{upload_id}.part"
+        path.write_bytes(b"")
+        self.uploads[upload_id] = Upload(upload_id, path, size, sha256)
+        return {"upload": upload_id, "chunk_bytes": self.chunk_bytes}
+
+    def get(self, upload_id) -> Upload:
+        if not isinstance(upload_id, str) or upload_id not in self.uploads:
+            raise NotFound(f"no upload {upload_id!r:.60} (finished, expired or never begun)")
+        upload = self.uploads[upload_id]
+        upload.touched = time.monotonic()
+        return upload
+
+    def chunk(self, body: dict) -> dict:
+        upload = self.get(body.get("upload"))
+        offset, data = body.get("offset"), body.get("data")
+        if not isinstance(data, (bytes, bytearray)):
+            raise InvalidArgument("data must be msgpack bin")
+        if not isinstance(offset, int) or isinstance(offset, bool):
+            raise InvalidArgument("offset must be an int")
+        if len(data) > self.chunk_bytes or not data:
+            raise InvalidArgument(f"a chunk holds 1 to {self.chunk_bytes} bytes; got {len(data)}")
+        if offset != upload.received:
+            raise FailedPrecondition(f"expected offset {upload.received}, got {offset}")
+        if upload.received + len(data) > upload.size:
+            raise InvalidArgument(f"chunk runs past the announced size {upload.size}")
+        with open(upload.path, "ab") as f:
+            f.write(data)
+        upload.digest.update(data)
+        upload.received += len(data)
+        return {"upload": upload.id, "received": upload.received}
+
+    def verify(self, upload_id) -> Upload:
+        """A complete upload whose bytes hash to the announced sha256 (it stays stored)."""
+        upload = self.get(upload_id)
+        if not upload.complete:
+            raise FailedPrecondition(f"upload incomplete: {upload.received} of {upload.size} bytes received")
+        if upload.digest.hexdigest() != upload.sha256:
+            raise FailedPrecondition("sha256 mismatch: the received bytes do not hash to the announced sha256")
+        return upload
+
+    def take(self, upload_id: str, destination: Path) -> None:
+        """Move a verified upload to `destination` and forget it."""
+        upload = self.uploads.pop(upload_id)
+        destination.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(upload.path, destination)
+
+    def discard(self, upload_id: str) -> None:
+        upload = self.uploads.pop(upload_id, None)
+        if upload is not None:
+            upload.path.unlink(missing_ok=True)
+
+    def reap(self, idle_s: float) -> None:
+        cutoff = time.monotonic() - idle_s
+        for upload in [u for u in self.uploads.values() if u.touched < cutoff]:
+            self.discard(upload.id)

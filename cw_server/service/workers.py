@@ -1,0 +1,157 @@
+"""Worker processes that do the slow work while the socket loop stays responsive.
+
+A worker is a spawned process with a duplex pipe. It handles one request at a time and
+answers each with two messages: a small header the server loop reads ({ok, done, t,
+closed}) and the complete reply frame for the client, packed once, in the worker, with
+the protocol codec. Nothing is pickled across the pipe: both directions carry msgpack
+frames of the wire format. Spawning (not forking) keeps PyBullet and torch state out of
+the parent and lets a crashed worker take down nothing but its own session.
+"""
+from __future__ import annotations
+
+import multiprocessing
+import os
+import signal
+import time
+import traceback
+from multiprocessing.connection import Connection
+from typing import Callable
+
+from cw_client.errors import FailedPrecondition, Internal, InvalidArgument, NotFound, ProtocolError
+from cw_client.protocol import pack, reply_error, reply_ok, unpack
+
+_CONTEXT = multiprocessing.get_context("spawn")
+
+
+class Worker:
+    """The server's end of one worker process."""
+
+    def __init__(self, handler: str) -> None:
+        parent, child = _CONTEXT.Pipe(duplex=True)
+        self.process = _CONTEXT.Process(target=_worker_main, args=(child, handler), daemon=True)
+        self.process.start()
+        child.close()
+        self.conn: Connection = parent
+        self.ready = False
+        self.retired_at = 0.0
+
+    def fileno(self) -> int:
+        return self.conn.fileno()
+
+    def send(self, message: dict) -> None:
+        self.conn.send_bytes(pack(message))
+
+    def receive(self) -> tuple[dict, bytes] | None:
+        """(header, reply frame), the ready notice as ({"ready": True}, b""), or None when the
+        worker has died (EOF on the pipe)."""
+        try:
+            header = unpack(self.conn.recv_bytes())
+            if header.get("ready"):
+                self.ready = True
+                return header, b""
+            return header, self.conn.recv_bytes()
+        except (EOFError, OSError):
+            return None
+
+    def retire(self) -> None:
+        """Close the pipe without waiting: a worker exits on EOF. `finished()` reaps it later,
+        so ending a session never blocks the server loop."""
+        try:
+            self.conn.close()
+        except OSError:
+            pass
+        self.retired_at = time.monotonic()
+
+    def finished(self, grace_s: float = 5.0) -> bool:
+        """True once a retired worker's process is gone (terminated after `grace_s`)."""
+        if self.process.is_alive() and time.monotonic() - self.retired_at > grace_s:
+            self.process.terminate()
+        self.process.join(0)
+        return not self.process.is_alive()
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        """Retire and wait (shutdown only)."""
+        self.retire()
+        self.process.join(timeout_s)
+        if self.process.is_alive():
+            self.process.terminate()
+            self.process.join(timeout_s)
+
+
+def _session_handler() -> Callable[[dict], tuple[dict, dict]]:
+    from cw_server.eval.stream import EpisodeOver, StreamEpisode
+    from cw_server.sim.controller import ActionError
+
+    episode: list[StreamEpisode] = []
+
+    def handle(message: dict) -> tuple[dict, dict]:
+        op, body = message["op"], message["body"]
+        if op == "open":
+            episode.append(StreamEpisode(body["task"], body["offset"], body["pair"], tuple(body["modalities"]),
+                                         seed=body["seed"]))
+            return {}, {"budget": episode[0].budget}
+        if not episode:
+            raise FailedPrecondition("the session is not open")
+        current = episode[0]
+        try:
+            if op == "reset":
+                return {"t": 0, "done": False}, current.reset()
+            if op == "step":
+                result = current.step(body["action"])
+                return {"t": result["t"], "done": result["done"]}, result
+            if op == "close":
+                record = current.wire_record()
+                current.close()
+                return {"closed": True}, {"record": record}
+        except ActionError as error:
+            raise InvalidArgument(str(error)) from None
+        except EpisodeOver as error:
+            raise FailedPrecondition(str(error)) from None
+        raise NotFound(f"session workers do not handle {op!r}")
+
+    return handle
+
+
+def _validator_handler() -> Callable[[dict], tuple[dict, dict]]:
+    from cw_server.model.checkpoint import CheckpointError, load_checkpoint
+
+    def handle(message: dict) -> tuple[dict, dict]:
+        try:
+            loaded = load_checkpoint(message["body"]["path"])
+        except CheckpointError as error:
+            raise InvalidArgument(f"{type(error).__name__}: {error}") from None
+        return {}, {"checkpoint_sha256": loaded.sha256, "task": loaded.task,
+                    "modalities": list(loaded.config.modalities)}
+
+    return handle
+
+
+HANDLERS = {"session": _session_handler, "validator": _validator_handler}
+
+
+def _worker_main(conn: Connection, handler: str) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the server decides when workers stop
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    handle = HANDLERS[handler]()
+    conn.send_bytes(pack({"ready": True}))
+    while True:
+        try:
+            message = unpack(conn.recv_bytes())
+        except (EOFError, OSError):
+            return
+        header: dict = {}
+        try:
+            header, body = handle(message)
+            reply = reply_ok(message["id"], body)
+            header = {"ok": True, **header}
+        except ProtocolError as error:
+            reply = reply_error(message["id"], error.to_wire())
+            header = {"ok": False}
+        except Exception as error:  # a bug or a simulator failure: report it, end the session
+            traceback.print_exc()
+            reply = reply_error(message["id"], Internal(f"{type(error).__name__}: {error}").to_wire())
+            header = {"ok": False, "closed": True}
+        conn.send_bytes(pack(header))
+        conn.send_bytes(pack(reply))
+        if header.get("closed"):
+            return

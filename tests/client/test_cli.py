@@ -1,0 +1,117 @@
+"""`cw` server commands: error reporting offline and over stand-in sockets, then tasks,
+play, submit, status and results against the live server."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from cw_client.cli import main
+from cw_client.metrics import summarise_episodes
+from cw_server.paths import ASSETS_DIR
+from tests.client.fake_server import FakeServer, scripted
+from tests.live_server import free_port
+
+REFERENCE = ASSETS_DIR / "reference" / "insertion_usb_pointcloud_ff"
+TASK = "insertion_usb"
+
+
+def test_an_unreachable_server_is_one_error_line_and_exit_2():
+    result = subprocess.run([sys.executable, "-m", "cw_client.cli", "tasks", "--server",
+                             f"tcp://127.0.0.1:{free_port()}", "--timeout", "0.1"], capture_output=True, text=True)
+    assert result.returncode == 2
+    assert result.stderr.startswith("error: DEADLINE_EXCEEDED: ") and "Traceback" not in result.stderr
+    assert result.stderr.count("\n") == 1
+
+
+def test_a_missing_checkpoint_is_reported_without_a_traceback(tmp_path, capsys):
+    assert main(["submit", str(tmp_path / "nothing"), "--task", TASK, "--server", "tcp://127.0.0.1:1"]) == 2
+    assert capsys.readouterr().err.startswith("error: NOT_FOUND: no checkpoint")
+
+
+def test_a_failed_job_under_wait_prints_its_log_tail_and_exits_2(capsys):
+    answers = {"upload_begin": lambda body: {"upload": "u-1", "chunk_bytes": 1 << 20},
+               "upload_chunk": lambda body: {"upload": "u-1", "received": body["offset"] + len(body["data"])},
+               "submit": lambda body: {"job": "j-7", "state": "queued"},
+               "job_status": lambda body: {"job": "j-7", "name": "n", "task": TASK, "state": "failed",
+                                           "progress": {"done": 0, "total": 1}, "submitted": "t",
+                                           "message": "worker died", "log_tail": ["Traceback (server side)"]}}
+    with FakeServer(scripted(answers)) as server:
+        code = main(["submit", str(REFERENCE), "--task", TASK, "--wait", "--poll", "0.01", "--server", server.address])
+    out, err = capsys.readouterr()
+    assert code == 2 and out.splitlines()[0] == "j-7"
+    assert err.startswith("error: JOB_FAILED: job j-7 failed: worker died") and "Traceback (server side)" in err
+
+
+# --- against the real server ------------------------------------------------------------------
+
+
+def test_cw_tasks_lists_the_twelve_tasks(live_server, capsys):
+    assert main(["tasks", "--server", live_server.address]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 13 and any(line.startswith(TASK + " ") for line in lines)
+
+
+def test_cw_play_of_an_unknown_task_is_not_found(live_server, capsys):
+    assert main(["play", "--task", "no_such_task", "--policy", "zero", "--server", live_server.address]) == 2
+    assert capsys.readouterr().err.startswith("error: NOT_FOUND: ")
+
+
+def _play(live_server, tmp_path, policy: str) -> dict:
+    out = tmp_path / f"{policy}.json"
+    assert main(["play", "--task", TASK, "--policy", policy, "--pairs-per-offset", "1", "--offsets", "12",
+                 "--seed", "3", "--out", str(out), "--server", live_server.address]) == 0
+    return json.loads(out.read_text())
+
+
+@pytest.fixture(scope="module")
+def zero_summary(live_server, tmp_path_factory):
+    return _play(live_server, tmp_path_factory.mktemp("zero"), "zero")
+
+
+def test_cw_play_writes_a_summary_that_agrees_with_its_records(zero_summary, tmp_path):
+    summary = zero_summary
+    assert summary["format"] == "contactworld-metrics/1"
+    assert summary["submission"] == {"kind": "action_stream", "name": "zero", "policy": "zero"}
+    assert summary["benchmark"]["pairs"] == {"12": [0]} and summary["benchmark"]["offsets"] == [12]
+    (record,) = summary["episodes"]
+    assert record["offset"] == 12 and record["pair"] == 0 and record["seed"] == 3
+    assert record["actions"] == [[0.0] * 6] * record["steps"]
+    cell = summary["per_offset"]["12"]
+    assert cell["pairs"] == 1 and cell["success_rate"]["mean"] == float(record["success"])
+    for key, value in record["final_errors"].items():
+        assert cell[key]["mean"] == pytest.approx(value) and summary["overall"][key]["mean"] == pytest.approx(value)
+    again = summarise_episodes(summary["episodes"], submission=summary["submission"], benchmark=summary["benchmark"])
+    assert {k: v for k, v in summary.items() if k != "provenance"} == again
+    provenance = summary["provenance"]
+    assert {"client_version", "server_version", "benchmark_version", "numpy", "started", "finished",
+            "seconds"} <= set(provenance)
+    assert provenance["benchmark_version"] == summary["benchmark"]["version"]
+    assert not list(tmp_path.parent.glob(".*.tmp"))
+
+
+def test_random_and_zero_policies_give_different_records(live_server, tmp_path, zero_summary, capsys):
+    random_record = _play(live_server, tmp_path, "random")["episodes"][0]
+    zero_record = zero_summary["episodes"][0]
+    assert random_record["actions"] != zero_record["actions"]
+    assert random_record["final_errors"] != zero_record["final_errors"]
+    assert all(-1.0 <= a <= 1.0 for action in random_record["actions"] for a in action)
+    out = capsys.readouterr().out
+    assert "offset 12 pair   0:" in out and "    all " in out
+
+
+def test_cw_submit_wait_then_status_and_results(live_server, capsys):
+    assert main(["submit", str(REFERENCE), "--task", TASK, "--pairs-per-offset", "1", "--offsets", "12",
+                 "--name", "cli-reference", "--wait", "--poll", "0.2", "--server", live_server.address]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    job = lines[0]
+    assert any(line == f"{job}: done 1/1 episodes" for line in lines)
+    assert any(line.split()[:2] == ["12", "1"] for line in lines)  # the table's offset row
+    assert main(["status", job, "--server", live_server.address]) == 0
+    status = capsys.readouterr().out
+    assert "state      done" in status and "1/1 episodes" in status
+    assert main(["results", "--server", live_server.address]) == 0
+    results = capsys.readouterr().out
+    assert job in results and "cli-reference" in results

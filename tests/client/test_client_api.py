@@ -1,0 +1,208 @@
+"""The Client over real sockets: Lazy Pirate against stand-in sockets, then every session op
+and typed error against the real server (the module's `live_server`)."""
+from __future__ import annotations
+
+import re
+import time
+
+import msgpack
+import numpy as np
+import pytest
+import zmq
+
+from cw_client import errors
+from cw_client.client import Client
+from cw_client.protocol import pack, reply_error, reply_ok, request, unpack
+from cw_client.remote_env import RemoteEnv
+from tests.client.fake_server import FakeServer, echo
+
+TASK = "insertion_usb"
+
+
+# --- Lazy Pirate over stand-in sockets ------------------------------------------------------
+
+
+def test_a_dropped_request_is_resent_with_the_same_id_on_a_new_socket():
+    def drop_first(request, index):
+        return None if index == 0 else echo(request, index)
+
+    # drop_s = 1.5 timeouts: the reply to the first attempt comes after the client reopened
+    with FakeServer(drop_first, drop_s=0.3) as server, Client(server.address, timeout_s=0.2, retries=3) as client:
+        start = time.monotonic()
+        body = client.call("ping")
+        elapsed = time.monotonic() - start
+    assert body == {"op": "ping", "body": {}}  # the retry's answer, not the late one to the closed socket
+    assert len(server.requests) >= 2 and all(r == server.requests[0] for r in server.requests)
+    assert 0.2 <= elapsed < 1.0
+
+
+def test_a_reply_to_another_id_is_discarded():
+    def stale_first(request, index):
+        return reply_ok("stale-id", {"op": "stale"}) if index == 0 else echo(request, index)
+
+    with FakeServer(stale_first) as server, Client(server.address, timeout_s=5.0) as client:
+        start = time.monotonic()
+        body = client.call("ping")
+        assert time.monotonic() - start < 1.0  # resent at once on the same socket, no timeout
+    assert body["op"] == "ping"
+    assert len(server.requests) == 2 and server.requests[0] == server.requests[1]
+
+
+def test_no_reply_after_all_retries_is_deadline_exceeded():
+    with FakeServer(kind=zmq.ROUTER) as server, Client(server.address, timeout_s=0.1, retries=2) as client:
+        with pytest.raises(errors.DeadlineExceeded) as caught:
+            client.call("ping")
+        time.sleep(0.05)
+    assert caught.value.retryable
+    assert len(server.requests) == 3 and len({r["id"] for r in server.requests}) == 1
+
+
+@pytest.mark.parametrize("code, cls", [("NOT_FOUND", errors.NotFound), ("INVALID_ARGUMENT", errors.InvalidArgument),
+                                       ("RESOURCE_EXHAUSTED", errors.ResourceExhausted),
+                                       ("CANCELLED", errors.Cancelled)])
+def test_error_replies_raise_their_typed_exception(code, cls):
+    def refuse(request, index):
+        return reply_error(request["id"], {"code": code, "message": "no such thing", "retryable": cls.retryable})
+
+    with FakeServer(refuse) as server, Client(server.address, timeout_s=2.0) as client:
+        with pytest.raises(cls, match="no such thing") as caught:
+            client.job_status("j-1")
+    assert caught.value.code == code and caught.value.retryable == cls.retryable
+    assert len(server.requests) == 1  # errors are answers: never retried
+
+
+def test_an_error_about_an_unreadable_frame_is_raised_not_discarded():
+    def unreadable(request, index):
+        return reply_error(None, {"code": "INVALID_ARGUMENT", "message": "not msgpack", "retryable": False})
+
+    with FakeServer(unreadable) as server, Client(server.address, timeout_s=2.0) as client:
+        with pytest.raises(errors.InvalidArgument, match="not msgpack"):
+            client.hello()
+
+
+def test_requests_are_v1_envelopes_with_unique_ids_and_no_nil_options():
+    with FakeServer() as server, Client(server.address, name="probe") as client, Client(server.address) as other:
+        client.hello()
+        client.open_session(TASK, 12, 0)
+        client.step("s-1", [0.0, 0.5, 0, 0, 0, 0])
+        other.ping()
+    hello, opened, step, ping = server.requests
+    assert hello == {"v": 1, "id": hello["id"], "op": "hello", "body": {"client": "probe", "protocol": "1.0"}}
+    assert opened["body"] == {"task": TASK, "offset": 12, "pair": 0}
+    assert step["session"] == "s-1" and step["body"]["action"]["dtype"] == "<f4"
+    assert step["body"]["action"]["shape"] == [6]
+    ids = [r["id"].split("-") for r in server.requests]
+    assert all(re.fullmatch(r"[0-9a-f]{16}", prefix) for prefix, _ in ids)
+    assert ids[:3] == [[ids[0][0], str(n)] for n in (1, 2, 3)]
+    assert ids[3] == [ids[3][0], "1"] and ids[3][0] != ids[0][0]
+
+
+# --- against the real server ----------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def client(live_server):
+    with Client(live_server.address, timeout_s=60.0) as client:
+        yield client
+
+
+def test_hello_reports_protocol_and_limits(client):
+    hello = client.hello()
+    assert hello["server"] == "contactworld-pybullet" and hello["protocol"] == "1.0"
+    assert {"max_message_bytes", "upload_chunk_bytes", "max_upload_bytes", "max_sessions",
+            "idle_timeout_s"} <= set(hello["limits"])
+    assert {"hello", "open", "step", "submit"} <= set(hello["ops"])
+
+
+def test_list_tasks_and_benchmark_info_agree(client):
+    tasks = client.list_tasks()["tasks"]
+    assert len(tasks) == 12 and TASK in {t["id"] for t in tasks}
+    info = client.benchmark_info()
+    assert info["offsets"] == [12, 24, 36, 48] and set(info["tasks"]) == {t["id"] for t in tasks}
+    spec = client.task_spec(TASK, ["pointcloud"])
+    assert spec["action"]["shape"] == [6] and set(spec["observation"]) == {"pointcloud"}
+
+
+def test_unknown_task_is_not_found(client):
+    with pytest.raises(errors.NotFound):
+        client.task_spec("no_such_task")
+    with pytest.raises(errors.NotFound):
+        client.open_session("no_such_task", 12, 0)
+
+
+def test_an_unknown_op_is_unimplemented_over_a_raw_socket(live_server):
+    sock = zmq.Context.instance().socket(zmq.REQ)
+    sock.setsockopt(zmq.LINGER, 0)
+    sock.connect(live_server.address)
+    try:
+        sock.send(pack(request("frobnicate", request_id="raw-unimplemented-1")))
+        assert sock.poll(10_000), "no reply"
+        reply = unpack(sock.recv())
+    finally:
+        sock.close()
+    assert reply["ok"] is False and reply["id"] == "raw-unimplemented-1"
+    assert reply["error"]["code"] == "UNIMPLEMENTED" and reply["error"]["retryable"] is False
+
+
+def test_unknown_op_raises_unimplemented_through_the_client(client):
+    with pytest.raises(errors.Unimplemented):
+        client.call("frobnicate")
+
+
+def test_zero_policy_episode_runs_to_its_budget_and_close_returns_the_record(client):
+    env = RemoteEnv(client, TASK, 12, 0)
+    assert env.budget == 15 and env.action_shape == (6,)
+    assert env.modalities == ["pointcloud", "tactile_force_field_right"]
+    obs, info = env.reset()
+    assert obs["pointcloud"].shape == (1024, 6) and obs["pointcloud"].dtype == np.float32
+    assert set(info["goal_obs"]) == set(obs) and info["budget"] == 15
+    zero = np.zeros(6, np.float32)
+    with pytest.raises(errors.InvalidArgument):
+        env.step(np.zeros(3, np.float32))  # wrongly sized: refused and not stepped
+    with pytest.raises(errors.InvalidArgument):
+        env.step([np.nan, 0, 0, 0, 0, 0])
+    steps = terminated = truncated = 0
+    while not (terminated or truncated):
+        obs, reward, terminated, truncated, info = env.step(zero)
+        steps += 1
+        assert info["t"] == steps and reward == float(terminated)
+    assert steps == 15 or terminated
+    assert set(info["errors"]) == {"object_position_m", "object_orientation_deg", "ee_position_m",
+                                   "ee_orientation_deg"}
+    with pytest.raises(errors.FailedPrecondition):
+        env.step(zero)  # after done
+    record = env.close()
+    assert record["task"] == TASK and record["offset"] == 12 and record["pair"] == 0
+    assert record["steps"] == steps and record["success"] == bool(terminated)
+    assert record["truncated"] == bool(truncated) and len(record["actions"]) == steps
+    assert record["planning_cost"] is None
+    assert record["final_errors"] == pytest.approx(info["errors"])
+    with pytest.raises(errors.NotFound):
+        client.step(env.session, zero)
+
+
+def test_stepping_before_reset_is_failed_precondition(client):
+    with RemoteEnv(client, TASK, 12, 0) as env:
+        with pytest.raises(errors.FailedPrecondition):
+            env.step(np.zeros(6, np.float32))
+        assert client.ping(env.session)["session"]["t"] == 0
+
+
+def test_a_repeated_step_id_is_answered_from_the_cache_without_stepping_again(client, live_server):
+    with RemoteEnv(client, TASK, 12, 0) as env:
+        env.reset()
+        sock = zmq.Context.instance().socket(zmq.REQ)
+        sock.setsockopt(zmq.LINGER, 0)
+        sock.connect(live_server.address)
+        frame = pack(request("step", {"action": [0.0] * 6}, request_id=client.next_id(), session=env.session))
+        replies = []
+        try:
+            for _ in range(2):
+                sock.send(frame)
+                assert sock.poll(30_000), "no reply"
+                replies.append(msgpack.unpackb(sock.recv()))
+        finally:
+            sock.close()
+        assert replies[0]["ok"] and replies[0]["body"]["t"] == 1
+        assert replies[1] == replies[0]
+        assert client.ping(env.session)["session"]["t"] == 1
