@@ -105,7 +105,8 @@ def unpack(frame: bytes, *, max_bytes: int = MAX_MESSAGE_BYTES) -> Any:
     except InvalidArgument:
         raise
     except (ValueError, TypeError, msgpack.UnpackException, msgpack.ExtraData) as exc:
-        raise InvalidArgument(f"not a single msgpack value: {type(exc).__name__}: {exc}") from None
+        reason = str(exc) or "malformed or truncated data"
+        raise InvalidArgument(f"not a single msgpack value: {type(exc).__name__}: {reason}") from None
     return _from_wire(obj)
 
 

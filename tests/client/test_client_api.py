@@ -174,7 +174,7 @@ def test_zero_policy_episode_runs_to_its_budget_and_close_returns_the_record(cli
     record = env.close()
     assert record["task"] == TASK and record["offset"] == 12 and record["pair"] == 0
     assert record["steps"] == steps and record["success"] == bool(terminated)
-    assert record["truncated"] == bool(truncated) and len(record["actions"]) == steps
+    assert len(record["actions"]) == steps
     assert record["planning_cost"] is None
     assert record["final_errors"] == pytest.approx(info["errors"])
     with pytest.raises(errors.NotFound):

@@ -1,0 +1,93 @@
+"""Start and stop a real `cw-server serve` process: used by the demo, the tests and the benchmarks.
+
+The server runs as a subprocess on a free loopback port with its own state folder; its
+output goes to state_dir/server.log (pybullet prints to stdout). Readiness is a raw
+`ping` over a REQ socket, so this module depends on no client library.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import msgpack
+import zmq
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class ServerProcess:
+    """Starts the server as a subprocess and stops it with SIGTERM (graceful shutdown).
+
+    stdout/stderr go to files in `state_dir` (pybullet prints to stdout); `log()` reads them."""
+
+    def __init__(self, state_dir: Path, *extra: str, port: int | None = None) -> None:
+        self.state_dir = Path(state_dir)
+        self.port = port or free_port()
+        self.address = f"tcp://127.0.0.1:{self.port}"
+        self.extra = extra
+        self.process: subprocess.Popen | None = None
+
+    def start(self, timeout_s: float = 60.0) -> "ServerProcess":
+        self.state_dir.mkdir(parents=True, exist_ok=True)
+        out = open(self.state_dir / "server.log", "ab")
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "cw_server.cli.main", "serve", "--bind", self.address,
+             "--state-dir", str(self.state_dir), *self.extra],
+            stdout=out, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        out.close()
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.process.poll() is not None:
+                raise RuntimeError(f"server exited with {self.process.returncode}:\n{self.log()}")
+            if self.ping():
+                return self
+            time.sleep(0.2)
+        raise RuntimeError(f"server did not answer within {timeout_s} s:\n{self.log()}")
+
+    def ping(self, timeout_ms: int = 500) -> bool:
+        """True when a raw REQ `ping` gets an ok reply (no client library involved)."""
+        context = zmq.Context.instance()
+        sock = context.socket(zmq.REQ)
+        sock.setsockopt(zmq.LINGER, 0)
+        sock.connect(self.address)
+        try:
+            sock.send(msgpack.packb({"v": 1, "id": f"live-{time.monotonic_ns()}", "op": "ping", "body": {}}))
+            if sock.poll(timeout_ms):
+                return bool(msgpack.unpackb(sock.recv()).get("ok"))
+            return False
+        finally:
+            sock.close()
+
+    def alive(self) -> bool:
+        return self.process is not None and self.process.poll() is None
+
+    def log(self) -> str:
+        path = self.state_dir / "server.log"
+        return path.read_text(errors="replace") if path.exists() else ""
+
+    def stop(self, timeout_s: float = 30.0) -> int:
+        """SIGTERM, wait; returns the exit status (SIGKILL if it hangs, then -9)."""
+        if self.process is None or self.process.poll() is not None:
+            return self.process.returncode if self.process else 0
+        self.process.send_signal(signal.SIGTERM)
+        try:
+            return self.process.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            self.process.wait()
+            return -9
+
+    def __enter__(self) -> "ServerProcess":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
