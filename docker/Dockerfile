@@ -7,4 +7,8 @@ WORKDIR /opt/contactworld
 COPY . .
 RUN bash scripts/install.sh
 ENV PATH=/opt/contactworld/.venv/bin:$PATH
-CMD ["cw-server", "render", "--out", "/tmp/render"]
+# Inside a container the server must listen on all interfaces for `-p 5555:5555` to reach
+# it; outside one, cw-server binds 127.0.0.1 only by default.
+EXPOSE 5555
+VOLUME /var/lib/contactworld
+CMD ["cw-server", "serve", "--bind", "tcp://0.0.0.0:5555", "--state-dir", "/var/lib/contactworld"]

@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Install ContactWorld-PyBullet (server, client and test tools) into ./.venv.
 #
-# open3d's wheel links libusb and libgomp at import time; on Debian/Ubuntu they are
-# installed here when we are root, otherwise we say what is missing.
+# open3d's wheel links libusb and libgomp at import time, and the C client's test needs a C
+# compiler, libzmq3-dev and libmsgpack-dev; on Debian/Ubuntu they are installed here when
+# we are root, otherwise we say what is missing.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -19,6 +20,9 @@ if [ ${#missing[@]} -gt 0 ]; then
     exit 1
   fi
 fi
+
+# The C client's test builds cw_client/c against Debian's libzmq and msgpack-c.
+bash scripts/c_client_deps.sh
 
 python3 -m venv .venv
 .venv/bin/python -m pip install --quiet -c constraints.txt -e ".[server,dev]"

@@ -1,7 +1,7 @@
 """The C client (cw_client/c) built with make and run against a live server.
 
 The C toolchain and the libzmq / msgpack-c development packages are required: without
-them the tests fail (CI installs them with .ci/c_client_deps.sh) unless CW_SKIP_C_CLIENT=1.
+them the tests fail (scripts/install.sh installs them as root) unless CW_SKIP_C_CLIENT=1.
 """
 from __future__ import annotations
 
@@ -41,7 +41,7 @@ def cw_episode(tmp_path_factory) -> Path:
             pytest.skip(f"C client not built (CW_SKIP_C_CLIENT=1): {problem}")
         pytest.fail(f"cannot build the C client: {problem}. Install them with "
                     "`apt-get install gcc make pkg-config libzmq3-dev libmsgpack-dev` (or run "
-                    ".ci/c_client_deps.sh as root), or set CW_SKIP_C_CLIENT=1 to skip these tests.",
+                    "scripts/c_client_deps.sh as root), or set CW_SKIP_C_CLIENT=1 to skip these tests.",
                     pytrace=False)
     build = tmp_path_factory.mktemp("c_client_build")
     result = subprocess.run(["make", "-C", str(C_DIR), f"BUILD={build}"], capture_output=True, text=True)
