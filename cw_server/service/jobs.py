@@ -38,6 +38,7 @@ class Job:
     finished: str | None = None
     message: str | None = None
     success_rate: float | None = None
+    per_offset: dict | None = None  # offset -> success rate (mean over seeds), for leaderboards
 
 
 def spec_from_body(body: dict, task: str, threads: int) -> EvaluationSpec:
@@ -151,13 +152,15 @@ class JobQueue:
         done = [j for j in self.jobs.values() if j.state == DONE]
         done.sort(key=lambda j: (j.finished or "", j.id))
         return {"results": [{"job": j.id, "name": j.name, "task": j.task, "checkpoint_sha256": j.checkpoint_sha256,
-                             "success_rate": j.success_rate, "finished": j.finished} for j in done]}
+                             "success_rate": j.success_rate, "per_offset": j.per_offset, "finished": j.finished}
+                            for j in done]}
 
     def _finish(self, job: Job, state: str, message: str | None) -> None:
         job.state, job.message, job.finished = state, message, now()
         if state == DONE:
             summary = json.loads((self.folder(job.id) / "metrics_summary.json").read_text())
             job.success_rate = summary["overall"]["success_rate"]["mean"]
+            job.per_offset = {o: cell["success_rate"]["mean"] for o, cell in summary["per_offset"].items()}
         self._save(job)
 
     def tick(self) -> None:

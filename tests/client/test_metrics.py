@@ -1,0 +1,71 @@
+"""The standard metrics: hand-made records with known answers."""
+from __future__ import annotations
+
+import pytest
+
+from cw_client.metrics import ERROR_FIELDS, leaderboard, leaderboard_table, summarise_episodes, table
+
+
+def record(seed: int, offset: int, pair: int, success: bool, steps: int, error: float, cost=None) -> dict:
+    return {"task": "insertion_usb", "pair": pair, "offset": offset, "budget": 15, "seed": seed, "steps": steps,
+            "success": success, "final_errors": {k: error for k in ERROR_FIELDS}, "planning_cost": cost}
+
+
+def summary(records):
+    return summarise_episodes(records, submission={"kind": "action_stream", "name": "t"}, benchmark={"version": "v"})
+
+
+def test_rates_are_per_seed_then_mean_and_std_over_seeds_and_offsets_weigh_equally():
+    records = [
+        # seed 0: offset 12 solves 2 of 2, offset 24 solves 0 of 2
+        record(0, 12, 0, True, 4, 0.0, 1.0), record(0, 12, 1, True, 6, 0.0, 3.0),
+        record(0, 24, 0, False, 30, 0.2, 5.0), record(0, 24, 1, False, 30, 0.4, 7.0),
+        # seed 1: offset 12 solves 1 of 2, offset 24 solves 1 of 2
+        record(1, 12, 0, True, 8, 0.0, 1.0), record(1, 12, 1, False, 15, 0.1, 1.0),
+        record(1, 24, 0, True, 10, 0.0, 1.0), record(1, 24, 1, False, 30, 0.3, 1.0),
+    ]
+    s = summary(records)
+    assert s["seeds"] == [0, 1]
+    assert s["per_offset"]["12"]["success_rate"] == {"mean": 0.75, "std": 0.25}
+    assert s["per_offset"]["24"]["success_rate"] == {"mean": 0.25, "std": 0.25}
+    assert s["per_offset"]["12"]["pairs"] == 2
+    # steps to success: solved pairs only; seed 0 -> 5, seed 1 -> 8
+    assert s["per_offset"]["12"]["steps_to_success"] == {"mean": 6.5, "std": 1.5}
+    # seed 0 has no solved pair at offset 24: that seed has no value, not a zero
+    assert s["per_offset"]["24"]["steps_to_success"] == {"mean": 10.0, "std": 0.0}
+    assert s["per_offset"]["24"]["object_position_m"]["mean"] == pytest.approx((0.3 + 0.15) / 2)
+    assert s["per_offset"]["24"]["planning_cost"]["mean"] == pytest.approx((6.0 + 1.0) / 2)
+    # overall: equal weight per offset within a seed (0.5 and 0.5), then over seeds
+    assert s["overall"]["success_rate"] == {"mean": 0.5, "std": 0.0}
+    assert [p["success_rate"] for p in s["per_seed"]] == [0.5, 0.5]
+    assert len(s["episodes"]) == 8 and "offset" in table(s)
+
+
+def test_a_different_policy_gives_different_metrics():
+    good = summary([record(0, 12, p, True, 3, 0.0) for p in range(4)])
+    bad = summary([record(0, 12, p, p == 0, 15, 0.1) for p in range(4)])
+    assert good["overall"]["success_rate"]["mean"] == 1.0
+    assert bad["overall"]["success_rate"]["mean"] == 0.25
+
+
+def test_records_missing_fields_or_none_are_refused():
+    with pytest.raises(ValueError, match="no episode records"):
+        summary([])
+    broken = record(0, 12, 0, True, 3, 0.0)
+    del broken["final_errors"]
+    with pytest.raises(ValueError, match="final_errors"):
+        summary([broken])
+
+
+def test_leaderboard_averages_over_tasks_and_keeps_the_latest_result_per_task():
+    rows = [
+        {"job": "j1", "name": "a", "task": "t1", "success_rate": 0.2, "per_offset": {"12": 0.4}, "checkpoint_sha256": "x", "finished": "1"},
+        {"job": "j2", "name": "a", "task": "t1", "success_rate": 0.6, "per_offset": {"12": 0.8}, "checkpoint_sha256": "x", "finished": "2"},
+        {"job": "j3", "name": "a", "task": "t2", "success_rate": 0.0, "per_offset": {"12": 0.0}, "checkpoint_sha256": "x", "finished": "3"},
+        {"job": "j4", "name": "b", "task": "t1", "success_rate": 0.5, "per_offset": {"12": 0.5}, "checkpoint_sha256": "y", "finished": "4"},
+    ]
+    board = leaderboard(rows)
+    assert [b["name"] for b in board] == ["b", "a"]
+    assert board[1]["success_rate"] == pytest.approx(0.3) and board[1]["tasks"] == ["t1", "t2"]
+    assert board[1]["per_offset"]["12"] == pytest.approx(0.4)
+    assert leaderboard_table(board).splitlines()[1].split()[:2] == ["1", "b"]
