@@ -118,7 +118,8 @@ def wait(client: Client, job: str, *, poll_s: float = 1.0, on_progress: Callable
 # --- action streams ----------------------------------------------------------------------
 
 
-def benchmark_pairs(info: dict, task: str, offsets: list[int] | None, pairs_per_offset: int | None) -> dict[int, list[int]]:
+def benchmark_pairs(info: dict, task: str, offsets: list[int] | None,
+                    pairs_per_offset: int | None) -> dict[int, list[int]]:
     """offset -> pair indices to play: the first `pairs_per_offset` of each offset (all by
     default), as a checkpoint job selects them."""
     if task not in info["tasks"]:
@@ -173,10 +174,12 @@ def play_benchmark(client: Client, task: str, policy: Policy, *, offsets: list[i
         submission={"kind": "action_stream", "name": name or policy_name, "policy": policy_name},
         benchmark={"version": info["version"], "task": task, "offsets": list(pairs),
                    "pairs_per_offset": pairs_per_offset, "pairs": {str(o): v for o, v in pairs.items()}})
+    # The section 6 keys this process can know; the episodes ran on the server, so its
+    # version is `contactworld_pybullet`, while python and numpy are this client's.
     summary["provenance"] = {
-        "client_version": cw_client.__version__, "server_version": hello.get("server_version"),
-        "benchmark_version": hello.get("benchmark"), "python": platform.python_version(),
-        "numpy": np.__version__, "started": started, "finished": _now(),
+        "benchmark_version": hello["benchmark"], "checkpoint_sha256": None,
+        "contactworld_pybullet": hello["server_version"], "client_version": cw_client.__version__,
+        "python": platform.python_version(), "numpy": np.__version__, "started": started, "finished": _now(),
         "seconds": time.perf_counter() - clock}
     return summary
 

@@ -36,6 +36,7 @@ class RemoteEnv:
         self.observation_spec: dict = opened["observation"]
         self.idle_timeout_s: float = opened["idle_timeout_s"]
         self.record: dict | None = None
+        self.closed = False
 
     @property
     def action_shape(self) -> tuple[int, ...]:
@@ -55,16 +56,18 @@ class RemoteEnv:
         info = {"t": body["t"], "errors": body["errors"], "success": success}
         return body["obs"], 1.0 if success else 0.0, success, truncated, info
 
-    def close(self) -> dict:
-        """End the session and return its episode record (again on a second call)."""
-        if self.record is None:
+    def close(self) -> dict | None:
+        """End the session and return its episode record (again on a second call); None
+        when the session was never reset, so no episode was played."""
+        if not self.closed:
             self.record = self.client.close_session(self.session)["record"]
+            self.closed = True
         return self.record
 
     def __enter__(self) -> "RemoteEnv":
         return self
 
-    def __exit__(self, exc_type: type | None, *exc: object) -> None:
+    def __exit__(self, exc_type: type[BaseException] | None, *exc: object) -> None:
         if exc_type is None:
             self.close()
             return

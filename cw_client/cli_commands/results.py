@@ -1,10 +1,12 @@
-"""`cw results`: the finished checkpoint jobs, oldest first."""
+"""`cw results`: the finished checkpoint jobs, oldest first, then the leaderboard (names
+ranked by success averaged over tasks, cw_client.metrics.leaderboard)."""
 from __future__ import annotations
 
 import argparse
 
 from cw_client.cli_commands.common import no_arguments, server_command
 from cw_client.client import Client
+from cw_client.metrics import leaderboard, leaderboard_table
 
 
 def _run(args: argparse.Namespace, client: Client) -> int:
@@ -12,12 +14,13 @@ def _run(args: argparse.Namespace, client: Client) -> int:
     if not results:
         print("no finished jobs")
         return 0
-    print(f"{'job':<24} {'name':<20} {'task':<24} {'sha256':<12} {'success':>8}  finished")
+    print(f"{'job':<18} {'name':<20} {'task':<28} {'sha256':<12} {'success':>8}  finished")
     for row in results:
-        rate = "-" if row.get("success_rate") is None else f"{100 * row['success_rate']:.1f}%"
-        print(f"{row['job']:<24} {row['name']:<20} {row['task']:<24} {str(row['checkpoint_sha256'])[:12]:<12} "
-              f"{rate:>8}  {row['finished']}")
+        print(f"{row['job']:<18} {row['name'][:20]:<20} {row['task']:<28} {row['checkpoint_sha256'][:12]:<12} "
+              f"{100 * row['success_rate']:>7.1f}%  {row['finished']}")
+    print()
+    print(leaderboard_table(leaderboard(results)))
     return 0
 
 
-COMMAND = server_command("list finished checkpoint jobs", no_arguments, _run)
+COMMAND = server_command("list finished checkpoint jobs and the leaderboard", no_arguments, _run)

@@ -11,10 +11,16 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("job", help="job id, as `cw submit` printed it")
 
 
+def progress_text(progress: dict) -> str:
+    """'3/12 episodes'; the total is '?' while the server has not planned the job yet."""
+    total = "?" if progress.get("total") is None else progress["total"]
+    return f"{progress['done']}/{total} episodes"
+
+
 def format_status(status: dict) -> str:
     lines = [f"{'job':<10} {status['job']}", f"{'name':<10} {status['name']}", f"{'task':<10} {status['task']}",
              f"{'state':<10} {status['state']}",
-             f"{'progress':<10} {status['progress']['done']}/{status['progress']['total']} episodes"]
+             f"{'progress':<10} {progress_text(status['progress'])}"]
     lines += [f"{key:<10} {status[key]}" for key in ("submitted", "started", "finished", "message") if status.get(key)]
     if status.get("log_tail"):
         lines += ["log:", *(f"  {line}" for line in status["log_tail"])]

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from cw_client.cli_commands.common import int_list, positive_int, server_command
+from cw_client.cli_commands.common import int_list, positive_float, positive_int, server_command
+from cw_client.cli_commands.status import progress_text
 from cw_client.client import Client
 from cw_client.jobs import submit_checkpoint, wait
 from cw_client.metrics import table
@@ -19,12 +20,11 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--name", help="submission name (default: the first 12 hex digits of the sha256)")
     parser.add_argument("--rollout-precision", choices=("float32", "bfloat16", "int8"))
     parser.add_argument("--wait", action="store_true", help="follow the job and print its metrics")
-    parser.add_argument("--poll", type=float, default=1.0, help="seconds between status polls with --wait")
+    parser.add_argument("--poll", type=positive_float, default=1.0, help="seconds between status polls with --wait")
 
 
 def _progress(status: dict) -> None:
-    print(f"{status['job']}: {status['state']} {status['progress']['done']}/{status['progress']['total']} episodes",
-          flush=True)
+    print(f"{status['job']}: {status['state']} {progress_text(status['progress'])}", flush=True)
 
 
 def _run(args: argparse.Namespace, client: Client) -> int:

@@ -32,6 +32,7 @@ class Job:
     task: str
     spec: dict
     checkpoint_sha256: str
+    total: int = 0  # episodes the job plays (pairs x seeds)
     state: str = QUEUED
     submitted: str = field(default_factory=now)
     started: str | None = None
@@ -110,7 +111,7 @@ class JobQueue:
 
     def status(self, job_id) -> dict:
         job = self.get(job_id)
-        progress = {"done": 0, "total": None}
+        progress = {"done": 0, "total": job.total}
         path = self.folder(job.id) / "progress.json"
         if path.exists():
             try:

@@ -34,6 +34,17 @@ from cw_server.service.workers import Worker
 log = logging.getLogger("cw_server.service")
 
 SESSION_OPS = ("reset", "step", "close")
+# The body fields each op accepts (docs/protocol.md section 5); anything else is refused,
+# so a misspelt option never silently falls back to a default.
+BODY_FIELDS = {
+    "hello": {"client", "protocol"}, "list_tasks": set(), "task_spec": {"task", "modalities"},
+    "benchmark_info": set(), "ping": set(), "open": {"task", "offset", "pair", "modalities", "seed"},
+    "reset": set(), "step": {"action"}, "close": set(), "upload_begin": {"size", "sha256"},
+    "upload_chunk": {"upload", "offset", "data"},
+    "submit": {"upload", "task", "pairs_per_offset", "offsets", "seeds", "name", "rollout_precision"},
+    "job_status": {"job"}, "job_result": {"job"}, "cancel": {"job"}, "results": set(),
+}
+REQUIRED_FIELDS = {"step": {"action"}}
 
 
 @dataclass(frozen=True)
@@ -95,6 +106,8 @@ class Server:
             "cancel": lambda r: self.jobs.cancel(r["body"].get("job")), "results": lambda r: self.jobs.results(),
         }
         self.deferred = {"open": self.op_open, "submit": self.op_submit, **{op: self.op_session for op in SESSION_OPS}}
+        if set(self.handlers) | set(self.deferred) != set(BODY_FIELDS):
+            raise RuntimeError("every op in BODY_FIELDS needs exactly one handler")
 
     # --- the loop ------------------------------------------------------------------------
 
@@ -188,11 +201,12 @@ class Server:
         entry = self.replies.begin(key, request["id"], digest)
         op = request["op"]
         try:
+            if op not in BODY_FIELDS:
+                raise Unimplemented(f"unknown op {op!r:.60}; this server implements {self.ops}")
+            _check_fields(op, request["body"])
             if op in self.deferred:
                 self.deferred[op](route, request, entry)
                 return
-            if op not in self.handlers:
-                raise Unimplemented(f"unknown op {op!r:.60}; this server implements {sorted(self.ops)}")
             body = self.handlers[op](request)
             self._complete(entry, route, pack(reply_ok(request["id"], body)))
         except ProtocolError as error:
@@ -210,7 +224,7 @@ class Server:
 
     @property
     def ops(self) -> list[str]:
-        return sorted([*self.handlers, *self.deferred])
+        return sorted(BODY_FIELDS)
 
     # --- inline ops ----------------------------------------------------------------------
 
@@ -252,9 +266,6 @@ class Server:
 
     def op_open(self, route: tuple, request: dict, entry: Entry) -> None:
         body = request["body"]
-        unknown = set(body) - {"task", "offset", "pair", "modalities", "seed"}
-        if unknown:
-            raise InvalidArgument(f"unknown open fields {sorted(unknown)}")
         task = self.catalogue.task(body.get("task"))
         offset, pair = self.catalogue.pair(task, body.get("offset"), body.get("pair"))
         modalities = check_modalities(body.get("modalities"))
@@ -279,11 +290,6 @@ class Server:
         session = self._session(request["session"])
         session.touched = time.monotonic()
         body = request["body"]
-        if request["op"] == "step":
-            if set(body) != {"action"}:
-                raise InvalidArgument(f"step takes exactly {{action}}; got fields {sorted(body)}")
-        elif body:
-            raise InvalidArgument(f"{request['op']} takes an empty body; got fields {sorted(body)}")
         self._forward(session, (route, {"id": request["id"], "op": request["op"], "body": body}, entry))
 
     def _forward(self, session: Session, item: tuple) -> None:
@@ -370,9 +376,6 @@ class Server:
 
     def op_submit(self, route: tuple, request: dict, entry: Entry) -> None:
         body = request["body"]
-        unknown = set(body) - {"upload", "task", "pairs_per_offset", "offsets", "seeds", "name", "rollout_precision"}
-        if unknown:
-            raise InvalidArgument(f"unknown submit fields {sorted(unknown)}")
         task = self.catalogue.task(body.get("task"))
         spec_from_body(body, task, self.config.job_threads)  # refuse a bad spec before validating anything
         upload = self.uploads.verify(body.get("upload"))
@@ -402,7 +405,8 @@ class Server:
             job_id = self.jobs.new_id()
             self.uploads.take(upload_id, self.jobs.folder(job_id) / "checkpoint.tar")
             job = Job(id=job_id, name=spec.name or checked["checkpoint_sha256"][:12], task=task,
-                      spec=spec.to_dict(), checkpoint_sha256=checked["checkpoint_sha256"])
+                      spec=spec.to_dict(), checkpoint_sha256=checked["checkpoint_sha256"],
+                      total=len(spec.pairs()) * len(spec.seeds))
             self.jobs.add(job)
             self._complete(entry, route, pack(reply_ok(request["id"], {"job": job_id, "state": job.state})))
         except ProtocolError as error:
@@ -426,3 +430,12 @@ class Server:
         self.jobs.stop()
         self.socket.close()
         self.context.term()
+
+
+def _check_fields(op: str, body: dict) -> None:
+    unknown = set(body) - BODY_FIELDS[op]
+    if unknown:
+        raise InvalidArgument(f"{op} does not take {sorted(unknown)}; its fields are {sorted(BODY_FIELDS[op])}")
+    missing = REQUIRED_FIELDS.get(op, set()) - set(body)
+    if missing:
+        raise InvalidArgument(f"{op} needs {sorted(missing)}")

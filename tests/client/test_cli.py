@@ -86,8 +86,9 @@ def test_cw_play_writes_a_summary_that_agrees_with_its_records(zero_summary, tmp
     again = summarise_episodes(summary["episodes"], submission=summary["submission"], benchmark=summary["benchmark"])
     assert {k: v for k, v in summary.items() if k != "provenance"} == again
     provenance = summary["provenance"]
-    assert {"client_version", "server_version", "benchmark_version", "numpy", "started", "finished",
-            "seconds"} <= set(provenance)
+    assert {"client_version", "contactworld_pybullet", "benchmark_version", "checkpoint_sha256", "numpy", "python",
+            "started", "finished", "seconds"} <= set(provenance)
+    assert provenance["checkpoint_sha256"] is None and provenance["seconds"] > 0
     assert provenance["benchmark_version"] == summary["benchmark"]["version"]
     assert not list(tmp_path.parent.glob(".*.tmp"))
 
@@ -113,5 +114,8 @@ def test_cw_submit_wait_then_status_and_results(live_server, capsys):
     status = capsys.readouterr().out
     assert "state      done" in status and "1/1 episodes" in status
     assert main(["results", "--server", live_server.address]) == 0
-    results = capsys.readouterr().out
-    assert job in results and "cli-reference" in results
+    results = capsys.readouterr().out.splitlines()
+    assert any(line.startswith(job + " ") and "cli-reference" in line for line in results)
+    board = results[results.index("") + 1:]
+    assert board[0].split()[:3] == ["rank", "name", "tasks"]
+    assert any(line.split()[1:3] == ["cli-reference", "1"] for line in board[1:])

@@ -86,7 +86,7 @@ def test_requests_are_v1_envelopes_with_unique_ids_and_no_nil_options():
         client.open_session(TASK, 12, 0)
         client.step("s-1", [0.0, 0.5, 0, 0, 0, 0])
         other.ping()
-    hello, opened, step, ping = server.requests
+    hello, opened, step, _ping = server.requests
     assert hello == {"v": 1, "id": hello["id"], "op": "hello", "body": {"client": "probe", "protocol": "1.0"}}
     assert opened["body"] == {"task": TASK, "offset": 12, "pair": 0}
     assert step["session"] == "s-1" and step["body"]["action"]["dtype"] == "<f4"
@@ -186,6 +186,7 @@ def test_stepping_before_reset_is_failed_precondition(client):
         with pytest.raises(errors.FailedPrecondition):
             env.step(np.zeros(6, np.float32))
         assert client.ping(env.session)["session"]["t"] == 0
+    assert env.closed and env.record is None  # no episode was played
 
 
 def test_a_repeated_step_id_is_answered_from_the_cache_without_stepping_again(client, live_server):

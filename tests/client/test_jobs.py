@@ -146,8 +146,10 @@ def test_a_malformed_checkpoint_is_invalid_argument(client):
         client.submit(upload_id, TASK)
 
 
-def test_a_cancelled_job_makes_wait_raise_cancelled(client):
-    job = submit_checkpoint(client, REFERENCE, TASK, offsets=[12])  # all pairs: still running when cancelled
+def test_an_archive_file_job_cancelled_makes_wait_raise_cancelled(client, tmp_path):
+    archive = tmp_path / "reference.tar"
+    archive.write_bytes(checkpoint_archive(REFERENCE))
+    job = submit_checkpoint(client, archive, TASK, offsets=[12])  # all pairs: still running when cancelled
     assert client.cancel(job)["state"] in ("cancelled", "queued", "running")
     with pytest.raises(errors.Cancelled):
         wait(client, job, poll_s=0.2, timeout_s=120)

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import io
 import itertools
-import json
 import os
 import tarfile
 import time
@@ -141,6 +140,15 @@ class Episode:
     def server_t(self) -> int:
         return self.raw.ok("ping", session=self.token)["session"]["t"]
 
+    def sync(self) -> int:
+        """Take t and done from the server (after a case that may have stepped unexpectedly,
+        e.g. an expected failure); reset first when the budget is nearly spent. Returns t."""
+        state = self.raw.ok("ping", session=self.token)["session"]
+        self.t, self.done = state["t"], state["done"]
+        if self.done or self.t >= self.budget - 2:
+            self.reset()
+        return self.t
+
     def close(self) -> dict:
         return self.raw.ok("close", session=self.token)["record"]
 
@@ -200,35 +208,81 @@ def wait_job(raw: Raw, job: str, states=("done", "failed", "cancelled"), timeout
         time.sleep(0.5)
 
 
+def _stat(pid: int) -> list[str] | None:
+    """Fields of /proc/PID/stat after the command name (field 3 onwards), None if gone."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    return stat[stat.rindex(")") + 2:].split()
+
+
 def children(pid: int) -> list[int]:
-    """Direct child pids of `pid` (from /proc)."""
+    """Direct child pids of `pid`, read from /proc (psutil is not a dependency)."""
     found = []
     for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            stat = Path(f"/proc/{entry}/stat").read_text()
-        except OSError:
-            continue
-        fields = stat[stat.rindex(")") + 2:].split()
-        if int(fields[1]) == pid:
-            found.append(int(entry))
+        if entry.isdigit():
+            fields = _stat(int(entry))
+            if fields is not None and int(fields[1]) == pid and fields[0] != "Z":
+                found.append(int(entry))
     return sorted(found)
 
 
-def pid_alive(pid: int) -> bool:
+def descendants(pid: int) -> list[int]:
+    found, todo = [], [pid]
+    while todo:
+        kids = children(todo.pop())
+        found += kids
+        todo += kids
+    return sorted(found)
+
+
+def cmdline(pid: int) -> str:
     try:
-        state = Path(f"/proc/{pid}/stat").read_text()
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
     except OSError:
-        return False
-    return state[state.rindex(")") + 2] != "Z"
+        return ""
+
+
+def session_workers(server_pid: int) -> list[int]:
+    """The server's multiprocessing children (session workers, spares and the validator)."""
+    return [p for p in children(server_pid) if "--multiprocessing-fork" in cmdline(p)]
+
+
+def pid_alive(pid: int) -> bool:
+    fields = _stat(pid)
+    return fields is not None and fields[0] != "Z"
+
+
+def cpu_ticks(pid: int) -> int:
+    fields = _stat(pid)
+    return 0 if fields is None else int(fields[11]) + int(fields[12])
+
+
+def wait_children_idle(server_pid: int, quiet_s: float = 1.0, timeout_s: float = 120.0) -> None:
+    """Wait until no child of the server used CPU for `quiet_s`: spare workers have finished
+    their imports and wait for work (the server does not report their readiness)."""
+    deadline = time.monotonic() + timeout_s
+    previous = None
+    while time.monotonic() < deadline:
+        now = {p: cpu_ticks(p) for p in children(server_pid)}
+        if now == previous:
+            return
+        previous = now
+        time.sleep(quiet_s)
+    raise AssertionError(f"the server's children did not go idle within {timeout_s} s")
+
+
+def wait_until(predicate, timeout_s: float, what: str, interval_s: float = 0.1):
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = predicate()
+        if value:
+            return value
+        assert time.monotonic() < deadline, f"timed out after {timeout_s} s waiting for {what}"
+        time.sleep(interval_s)
 
 
 def raw_msgpack(obj) -> bytes:
     """msgpack bytes with no codec conversions (for ext types and odd values)."""
     return msgpack.packb(obj, use_bin_type=True)
-
-
-__all__ = ["BUDGET", "Episode", "OFFSET", "Raw", "TASK", "ZERO", "children", "error_code", "expect_error",
-           "json", "new_id", "pid_alive", "raw_msgpack", "reference_tar", "server_answers", "tar_of", "upload",
-           "wait_job"]
