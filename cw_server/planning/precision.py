@@ -14,7 +14,6 @@ Costs are always summed in float32 on the rollout's output.
 """
 from __future__ import annotations
 
-import contextlib
 import warnings
 from typing import Callable
 
