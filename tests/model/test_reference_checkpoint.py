@@ -16,4 +16,7 @@ def test_the_reference_checkpoint_loads_and_matches_its_documented_hash_and_scor
     assert loaded.config.modalities == ("pointcloud", "tactile_force_field_right")
     assert SHA256 in (ASSETS_DIR / "reference" / "README.md").read_text()
     score = json.loads((ASSETS_DIR / "reference" / "insertion_usb_pointcloud_ff.score.json").read_text())
-    assert score["checkpoint_sha256"] == SHA256 and abs(score["success_rate"] - 0.15) < 1e-9
+    assert score["format"] == "contactworld-metrics/1"
+    assert score["submission"]["checkpoint_sha256"] == SHA256 == score["provenance"]["checkpoint_sha256"]
+    assert abs(score["overall"]["success_rate"]["mean"] - 0.15) < 1e-9
+    assert [score["per_offset"][o]["success_rate"]["mean"] for o in ("12", "24", "36", "48")] == [0.44, 0.12, 0.04, 0.0]
