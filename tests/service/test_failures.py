@@ -15,8 +15,8 @@ import pytest
 from cw_client.protocol import pack, request, unpack
 from tests.live_server import LiveServer
 from tests.service.conftest import Bystander
-from tests.service.wire import (ZERO, Episode, Raw, descendants, error_code, expect_error, new_id, pid_alive, raw_msgpack,
-                                server_answers, session_workers, wait_children_idle, wait_until)
+from tests.service.wire import (ZERO, Episode, Raw, descendants, error_code, expect_error, new_id, pid_alive,
+                                raw_msgpack, server_answers, session_workers, wait_children_idle, wait_until)
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -205,8 +205,7 @@ def test_deeply_nested_values_are_refused_not_fatal(tmp_path):
     with LiveServer(tmp_path, "--spare-workers", "0") as server:
         with Raw(server.address) as raw:
             raw.send_bytes(raw_msgpack({"v": 1, "id": "deep", "op": "hello", "body": {"client": nested}}))
-            frame = raw.receive_frame(timeout_ms=10_000)
-        time.sleep(0.5)
+            frame = raw.receive_frame(timeout_ms=3000)
         alive = server.alive()
         assert alive, f"the server died:\n{server.log()[-1500:]}"
         expect_error(unpack(frame), "INVALID_ARGUMENT")

@@ -13,14 +13,15 @@ import hashlib
 import pickle
 import random
 import threading
+import time
 
 import msgpack
 import numpy as np
 import pytest
 
 from cw_client.protocol import MAX_MESSAGE_BYTES, pack, request, unpack
-from tests.service.wire import (BUDGET, OFFSET, REFERENCE, TASK, ZERO, Episode, Raw, expect_error, new_id,
-                                raw_msgpack, reference_tar, tar_of, upload)
+from tests.service.wire import (BUDGET, OFFSET, REFERENCE, TASK, ZERO, Episode, Raw, expect_error, new_id, raw_msgpack,
+                                reference_tar, tar_of, upload)
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -420,12 +421,11 @@ def test_an_id_reused_for_another_request_is_invalid_argument(live_server, bysta
     # the same id in another session, or session-less, is another request
     with Raw(live_server.address) as raw:
         assert raw.call("ping", request_id=request_id)["ok"] is True
-    bystander.episode.step()  # its own ids; the same id there:
-    reply = bystander.episode.call("step", {"action": ZERO}, request_id=request_id)
-    if reply["ok"]:
-        bystander.episode.t, bystander.episode.done = reply["body"]["t"], reply["body"]["done"]
-    else:
-        expect_error(reply, "FAILED_PRECONDITION")  # the bystander's budget ran out exactly then
+    other = bystander.episode
+    other_t = other.sync()
+    reply = other.call("step", {"action": ZERO}, request_id=request_id)
+    assert reply["ok"] is True and reply["body"]["t"] == other_t + 1
+    other.t, other.done = reply["body"]["t"], reply["body"]["done"]
     episode.t = before + 1
     bystander.check()
 
@@ -592,15 +592,17 @@ def test_eight_concurrent_clients_each_play_an_episode(live_server, bystander):
             record = session.close()
             session.raw.close()
             results[slot] = (steps, record)
-        except BaseException as error:  # reported by the main thread
+        except BaseException as error:  # noqa: BLE001 - reported by the main thread
             results[slot] = error
 
     threads = [threading.Thread(target=play, args=(slot,), daemon=True) for slot in range(len(pairs))]
     for thread in threads:
         thread.start()
-    for thread in threads:
-        thread.join(timeout=200)
-        assert not thread.is_alive(), "a client thread hung"
+    deadline = time.monotonic() + 200
+    while any(thread.is_alive() for thread in threads):  # the bystander keeps stepping meanwhile
+        assert time.monotonic() < deadline, "a client thread hung"
+        bystander.check()
+        time.sleep(0.2)
     errors = [r for r in results if isinstance(r, BaseException)]
     assert not errors, errors
     for slot, (steps, record) in enumerate(results):

@@ -81,7 +81,7 @@ class Raw:
     def close(self) -> None:
         self.socket.close(0)
 
-    def __enter__(self) -> "Raw":
+    def __enter__(self) -> Raw:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -1,0 +1,258 @@
+"""Service benchmark: steps/s in-process against over loopback through `cw-server serve`.
+
+Every figure is measured in this run, including its baseline:
+  * single client, same task and pair (insertion_usb, offset 48, pair 0: budget 60, zero
+    actions), first with ["pointcloud", "tactile_force_field_right"], then with all six
+    observation keys (both cameras, the point cloud, tactile RGB, depth and force field of
+    both fingers):
+      in-process: cw_server.eval.stream.StreamEpisode.step, the exact code a session
+                  worker runs;
+      loopback:   a REQ socket sending protocol-v1 `step` requests (cw_client.protocol
+                  pack/unpack, observations decoded to numpy) to a server subprocess;
+    `--steps` timed steps per path, in `--rounds` alternating rounds (the machine is shared,
+    so a slow spell hits both paths); steps/s from the total time and from the median step,
+    and the ratio loopback / in-process of each (target >= 0.9). Resets are not timed;
+  * a per-step cost breakdown for the same observations: packing a step reply (what the
+    worker adds), unpacking it (what the client adds), and the rest of the round trip
+    (pipe + server loop + ZeroMQ);
+  * throughput: total steps/s of 1, 4 and 8 concurrent clients (one thread, REQ socket and
+    session each, point cloud + force field), each client stepping `--concurrent-steps`
+    times after a common barrier (after 3 untimed warm-up steps each), median of
+    `--repeats` rounds.
+
+The server is a subprocess on a free loopback port (tests/live_server.py), started with
+`--spare-workers 8`; every measurement starts once the server's worker processes are idle
+(an `open` makes the server start a replacement spare, whose imports would otherwise
+compete with the timed steps). Not pinned: the client, the server loop and the session
+worker are three processes. Run from the repository root:
+
+    /tmp/venv/bin/python benchmarks/bench_service.py [--steps 300] [--rounds 10] [--repeats 3] [--concurrent-steps 60]
+"""
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # what a session worker sets for itself
+
+import argparse
+import itertools
+import statistics
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import zmq
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from cw_client.modalities import ALL_MODALITIES, POINTCLOUD, tactile_force_field_key
+from cw_client.protocol import pack, reply_ok, request, unpack
+from cw_server.eval.stream import StreamEpisode
+from tests.live_server import LiveServer
+from tests.service.wire import wait_children_idle
+
+TASK, OFFSET, PAIR = "insertion_usb", 48, 0
+PC_FF = (POINTCLOUD, tactile_force_field_key("right"))
+ACTION = [0.0] * 6
+_ids = itertools.count()
+
+
+class Client:
+    """A thin protocol-v1 client: one REQ socket, one session."""
+
+    def __init__(self, address: str, modalities: tuple[str, ...], pair: int = PAIR) -> None:
+        self.socket = zmq.Context.instance().socket(zmq.REQ)
+        self.socket.setsockopt(zmq.LINGER, 0)
+        self.socket.connect(address)
+        opened = self.call("open", {"task": TASK, "offset": OFFSET, "pair": pair, "modalities": list(modalities)})
+        self.session, self.budget, self.t = opened["session"], opened["budget"], None
+
+    def call(self, op: str, body: dict | None = None) -> dict:
+        self.socket.send(pack(request(op, body, request_id=f"bench-{os.getpid()}-{next(_ids)}",
+                                      session=getattr(self, "session", None))))
+        if not self.socket.poll(300_000):
+            raise TimeoutError(f"no reply to {op}")
+        reply = unpack(self.socket.recv())
+        if not reply["ok"]:
+            raise RuntimeError(f"{op}: {reply['error']}")
+        return reply["body"]
+
+    def reset(self) -> None:
+        self.t = self.call("reset")["t"]
+
+    def step(self) -> dict:
+        body = self.call("step", {"action": ACTION})
+        assert body["t"] == self.t + 1
+        self.t = body["t"]
+        return body
+
+    def close(self) -> None:
+        self.call("close")
+        self.socket.close()
+
+
+def timed_steps(reset, step, done, steps: int) -> list[float]:
+    """Seconds of each of `steps` step calls (episodes restarted untimed when done)."""
+    spent = []
+    for _ in range(steps):
+        if done():
+            reset()
+        start = time.perf_counter()
+        step()
+        spent.append(time.perf_counter() - start)
+    return spent
+
+
+def in_process_round(episode: StreamEpisode, steps: int) -> list[float]:
+    return timed_steps(episode.reset, lambda: episode.step(ACTION), lambda: episode.done or episode.record is None,
+                       steps)
+
+
+def loopback_round(client: Client, steps: int) -> list[float]:
+    return timed_steps(client.reset, client.step, lambda: client.t is None or client.t >= client.budget, steps)
+
+
+def breakdown(modalities: tuple[str, ...], samples: int = 30) -> dict[str, float]:
+    """Median ms per step: the step itself, packing its reply, unpacking the frame."""
+    episode = StreamEpisode(TASK, OFFSET, PAIR, modalities)
+    episode.reset()
+    step_ms, pack_ms, unpack_ms, size = [], [], [], 0
+    try:
+        for _ in range(samples):
+            start = time.perf_counter()
+            result = episode.step(ACTION)
+            step_ms.append(1e3 * (time.perf_counter() - start))
+            start = time.perf_counter()
+            frame = pack(reply_ok("bench-1", result))
+            pack_ms.append(1e3 * (time.perf_counter() - start))
+            start = time.perf_counter()
+            unpack(frame)
+            unpack_ms.append(1e3 * (time.perf_counter() - start))
+            size = len(frame)
+            if episode.done:
+                episode.reset()
+    finally:
+        episode.close()
+    return {"step": statistics.median(step_ms), "pack": statistics.median(pack_ms),
+            "unpack": statistics.median(unpack_ms), "bytes": size}
+
+
+def settle(server: LiveServer) -> None:
+    """Wait until the spare workers an `open` made the server start have finished importing."""
+    wait_children_idle(server.process.pid, quiet_s=1.0)
+
+
+def compare(server: LiveServer, modalities: tuple[str, ...], steps: int, rounds: int) -> dict:
+    """Both paths in alternating rounds (the machine is shared: slow spells hit both alike)."""
+    episode = StreamEpisode(TASK, OFFSET, PAIR, modalities)
+    client = Client(server.address, modalities)
+    settle(server)
+    per_round = max(1, steps // rounds)
+    try:
+        in_process_round(episode, 5)  # warm-up, both paths
+        loopback_round(client, 5)
+        local, remote = [], []
+        for _ in range(rounds):
+            local += in_process_round(episode, per_round)
+            remote += loopback_round(client, per_round)
+    finally:
+        episode.close()
+        client.close()
+    return {"steps": len(local),
+            "in_process": len(local) / sum(local), "loopback": len(remote) / sum(remote),
+            "in_process_median": 1.0 / statistics.median(local), "loopback_median": 1.0 / statistics.median(remote),
+            "in_process_ms": 1e3 * statistics.median(local), "loopback_ms": 1e3 * statistics.median(remote)}
+
+
+def _client_round(session: Client, steps: int, barrier: threading.Barrier, failures: list) -> None:
+    try:
+        barrier.wait()
+        for _ in range(steps):
+            session.step()
+    except BaseException as error:  # noqa: BLE001 - re-raised by the main thread
+        failures.append(error)
+
+
+def throughput(server: LiveServer, clients: int, steps: int, repeats: int) -> dict:
+    sessions = [Client(server.address, PC_FF, pair=i) for i in range(clients)]
+    rates = []
+    try:
+        for session in sessions:  # warm-up: the first steps of a new environment are slower
+            session.reset()
+            for _ in range(3):
+                session.step()
+        settle(server)
+        for _ in range(repeats):
+            for session in sessions:
+                session.reset()  # untimed: every client has `steps` <= budget steps left
+            barrier = threading.Barrier(clients + 1)
+            failures: list[BaseException] = []
+            threads = [threading.Thread(target=_client_round, args=(s, steps, barrier, failures)) for s in sessions]
+            for thread in threads:
+                thread.start()
+            barrier.wait()
+            start = time.perf_counter()
+            for thread in threads:
+                thread.join()
+            wall = time.perf_counter() - start
+            if failures:
+                raise failures[0]
+            rates.append(clients * steps / wall)
+    finally:
+        for session in sessions:
+            session.close()
+    return {"total": statistics.median(rates), "rounds": rates}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=300, help="timed steps per path and observation set")
+    parser.add_argument("--rounds", type=int, default=10, help="alternating in-process / loopback rounds")
+    parser.add_argument("--repeats", type=int, default=3, help="throughput rounds per client count")
+    parser.add_argument("--concurrent-steps", type=int, default=60,
+                        help="steps per client per throughput round (at most the budget, 60)")
+    parser.add_argument("--clients", type=int, nargs="+", default=[1, 4, 8])
+    args = parser.parse_args()
+    if not 0 < args.concurrent_steps <= 60:
+        parser.error("--concurrent-steps must be in 1..60 (one episode of offset 48)")
+
+    with tempfile.TemporaryDirectory(prefix="bench_service_") as state:
+        server = LiveServer(Path(state), "--spare-workers", str(max(args.clients)), "--job-threads", "1").start()
+        try:
+            settle(server)
+            print(f"task {TASK}, offset {OFFSET}, pair {PAIR}, zero actions; server {server.address}; "
+                  f"{os.cpu_count()} CPUs; {args.steps} steps per path in {args.rounds} alternating rounds")
+            print()
+            print("| observations | in-process steps/s | loopback steps/s | loopback / in-process "
+                  "| median step ms in-process / loopback | ratio of medians |")
+            print("| --- | ---: | ---: | ---: | ---: | ---: |")
+            for label, modalities in (("pointcloud + force field (right)", PC_FF), ("all six", ALL_MODALITIES)):
+                r = compare(server, modalities, args.steps, args.rounds)
+                print(f"| {label} | {r['in_process']:.1f} | {r['loopback']:.1f} | "
+                      f"{r['loopback'] / r['in_process']:.3f} | {r['in_process_ms']:.2f} / {r['loopback_ms']:.2f} | "
+                      f"{r['loopback_median'] / r['in_process_median']:.3f} |", flush=True)
+            print()
+            print("| observations | reply bytes | step ms | pack reply ms | unpack reply ms |")
+            print("| --- | ---: | ---: | ---: | ---: |")
+            for label, modalities in (("pointcloud + force field (right)", PC_FF), ("all six", ALL_MODALITIES)):
+                parts = breakdown(modalities)
+                print(f"| {label} | {parts['bytes']} | {parts['step']:.2f} | {parts['pack']:.3f} | "
+                      f"{parts['unpack']:.3f} |", flush=True)
+            print()
+            print("| concurrent clients (pc + ff) | total steps/s | per client | rounds |")
+            print("| ---: | ---: | ---: | --- |")
+            for clients in args.clients:
+                result = throughput(server, clients, args.concurrent_steps, args.repeats)
+                print(f"| {clients} | {result['total']:.1f} | {result['total'] / clients:.1f} | "
+                      f"{', '.join(f'{r:.1f}' for r in result['rounds'])} |", flush=True)
+        finally:
+            status = server.stop()
+            if status != 0:
+                print(f"server exited with status {status}:\n{server.log()[-2000:]}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
