@@ -21,6 +21,7 @@ PROTOCOL_VERSION = f"{PROTOCOL_MAJOR}.{PROTOCOL_MINOR}"
 DEFAULT_ADDRESS = "tcp://127.0.0.1:5555"
 MAX_MESSAGE_BYTES = 64 * 1024 * 1024  # the server's ZMQ_MAXMSGSIZE; docs/protocol.md "Limits"
 MAX_ARRAY_DIMS = 8
+MAX_NESTING = 64  # maps and lists inside each other; deeper values are refused, not recursed into
 
 # dtype code -> numpy dtype. Codes are numpy's array-interface strings: byte order first
 # ('<' little endian, '|' not applicable), then kind and size in bytes.
@@ -42,7 +43,9 @@ def dtype_code(dtype: np.dtype) -> str:
 def encode_array(array: np.ndarray) -> dict:
     array = np.asarray(array)
     code = dtype_code(array.dtype)
-    data = np.ascontiguousarray(array, dtype=DTYPES[code]).tobytes()
+    contiguous = np.ascontiguousarray(array, dtype=DTYPES[code])
+    # a memoryview packs as bin without the extra copy .tobytes() would make
+    data = memoryview(contiguous).cast("B") if contiguous.size else b""
     return {"dtype": code, "shape": list(array.shape), "data": data}
 
 
@@ -75,13 +78,17 @@ def _to_wire(obj: Any) -> Any:
     return obj
 
 
-def _from_wire(obj: Any) -> Any:
+def _from_wire(obj: Any, depth: int = 0) -> Any:
+    if depth > MAX_NESTING:
+        raise InvalidArgument(f"values nested deeper than {MAX_NESTING} levels are refused")
     if isinstance(obj, dict):
         if obj.keys() == ARRAY_KEYS:
             return decode_array(obj)
-        return {k: _from_wire(v) for k, v in obj.items()}
+        return {k: _from_wire(v, depth + 1) for k, v in obj.items()}
     if isinstance(obj, list):
-        return [_from_wire(v) for v in obj]
+        return [_from_wire(v, depth + 1) for v in obj]
+    if isinstance(obj, msgpack.Timestamp):  # ext type -1: decoded without ext_hook, still an extension
+        raise InvalidArgument("msgpack extension types are not part of the protocol (got a timestamp)")
     return obj
 
 
@@ -97,6 +104,18 @@ def pack(obj: Any) -> bytes:
 def unpack(frame: bytes, *, max_bytes: int = MAX_MESSAGE_BYTES) -> Any:
     """One msgpack frame -> Python object with arrays decoded; InvalidArgument for anything
     that is not exactly one well-formed msgpack value within the limits."""
+    return decode_values(unpack_frame(frame, max_bytes=max_bytes))
+
+
+def decode_values(obj: Any) -> Any:
+    """Arrays ({dtype, shape, data} maps) decoded and checked, nesting and extension types
+    refused. Separate from `unpack_frame` so that a server can read a request's id before a
+    bad array inside it is reported (the error then names the request)."""
+    return _from_wire(obj)
+
+
+def unpack_frame(frame: bytes, *, max_bytes: int = MAX_MESSAGE_BYTES) -> Any:
+    """One msgpack frame -> plain msgpack values (arrays still maps)."""
     if len(frame) > max_bytes:
         raise InvalidArgument(f"message of {len(frame)} bytes exceeds the {max_bytes}-byte limit")
     try:
@@ -107,7 +126,7 @@ def unpack(frame: bytes, *, max_bytes: int = MAX_MESSAGE_BYTES) -> Any:
     except (ValueError, TypeError, msgpack.UnpackException, msgpack.ExtraData) as exc:
         reason = str(exc) or "malformed or truncated data"
         raise InvalidArgument(f"not a single msgpack value: {type(exc).__name__}: {reason}") from None
-    return _from_wire(obj)
+    return obj
 
 
 def request(op: str, body: dict | None = None, *, request_id: str, session: str | None = None) -> dict:

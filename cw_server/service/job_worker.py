@@ -2,10 +2,12 @@
 
 Reads FOLDER/job.json, evaluates FOLDER/checkpoint.tar with its spec (resuming from
 FOLDER/episodes.jsonl), writes progress.json after every chunk and metrics_summary.json
-at the end. Exit status 0 only with a summary written.
+at the end. Exit status 0 only with a summary written. An exclusive lock on FOLDER/.lock
+keeps two processes from ever writing the same job.
 """
 from __future__ import annotations
 
+import fcntl
 import json
 import sys
 from pathlib import Path
@@ -15,6 +17,8 @@ from cw_server.eval.evaluation import EvaluationSpec, Progress, evaluate_checkpo
 
 def main(folder: str) -> int:
     root = Path(folder)
+    lock = open(root / ".lock", "w")
+    fcntl.flock(lock, fcntl.LOCK_EX)  # an older process of this job (if any) finishes or dies first
     job = json.loads((root / "job.json").read_text())
     spec = EvaluationSpec(**{**job["spec"], "offsets": tuple(job["spec"]["offsets"]),
                              "seeds": tuple(job["spec"]["seeds"])})

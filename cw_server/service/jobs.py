@@ -9,8 +9,11 @@ start, queued and running jobs are queued again and resume from their episodes f
 """
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import json
 import secrets
+import signal
 import subprocess
 import sys
 from dataclasses import asdict, dataclass, field
@@ -20,6 +23,7 @@ from cw_client.errors import Cancelled, FailedPrecondition, InvalidArgument, Not
 from cw_server.eval.evaluation import EvaluationSpec, write_json
 from cw_server.provenance import now
 
+PR_SET_PDEATHSIG = 1
 QUEUED, RUNNING, DONE, FAILED, CANCELLED = "queued", "running", "done", "failed", "cancelled"
 FINAL = (DONE, FAILED, CANCELLED)
 LOG_TAIL_LINES = 20
@@ -40,6 +44,18 @@ class Job:
     message: str | None = None
     success_rate: float | None = None
     per_offset: dict | None = None  # offset -> success rate (mean over seeds), for leaderboards
+
+
+def die_with_parent() -> None:
+    """In the child, before exec: ask Linux to SIGKILL it when the server dies, so a killed
+    server never leaves an evaluation running unsupervised (a restarted server resumes the
+    job itself). Elsewhere this is a no-op; the job folder's lock still keeps two processes
+    from writing one job."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    except (OSError, AttributeError):
+        pass
 
 
 def spec_from_body(body: dict, task: str, threads: int) -> EvaluationSpec:
@@ -183,7 +199,7 @@ class JobQueue:
             with open(folder / "log.txt", "ab") as log:
                 self.running[job.id] = subprocess.Popen(
                     [sys.executable, "-m", "cw_server.service.job_worker", str(folder)],
-                    stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+                    stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, preexec_fn=die_with_parent)
             job.state, job.started = RUNNING, job.started or now()
             self._save(job)
 

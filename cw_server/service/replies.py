@@ -18,6 +18,7 @@ from cw_client.errors import InvalidArgument
 
 SESSION_REPLIES = 16  # per session: observations make replies large, retries need only the latest
 SESSIONLESS_REPLIES = 1024
+ENDED_SESSIONS = 256  # reply tables kept after a session ends, so a retried `close` gets its record
 
 
 def _canonical(value):
@@ -45,6 +46,7 @@ class Entry:
 class ReplyCache:
     def __init__(self) -> None:
         self._tables: dict[str, OrderedDict[object, Entry]] = {}
+        self._ended: OrderedDict[str, None] = OrderedDict()
 
     def lookup(self, session: str, request_id, digest: bytes) -> Entry | None:
         """The entry of an earlier identical request, None for a new one; InvalidArgument if
@@ -65,9 +67,10 @@ class ReplyCache:
             del table[oldest_id]
         return entry
 
-    def forget(self, session: str, request_id) -> None:
-        """Drop an entry whose request failed before it ran (it may be retried as new)."""
-        self._tables.get(session, {}).pop(request_id, None)
-
-    def drop_session(self, session: str) -> None:
-        self._tables.pop(session, None)
+    def retire_session(self, session: str) -> None:
+        """The session ended: keep its replies for retries of its last requests (a lost
+        `close` reply), dropping the oldest ended session's table beyond ENDED_SESSIONS."""
+        self._ended[session] = None
+        while len(self._ended) > ENDED_SESSIONS:
+            oldest, _ = self._ended.popitem(last=False)
+            self._tables.pop(oldest, None)

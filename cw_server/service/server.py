@@ -23,8 +23,8 @@ import zmq
 from cw_client import __version__
 from cw_client.errors import (FailedPrecondition, Internal, InvalidArgument, NotFound, ProtocolError,
                               ResourceExhausted, Unavailable, Unimplemented)
-from cw_client.protocol import (MAX_MESSAGE_BYTES, PROTOCOL_MAJOR, PROTOCOL_VERSION, check_request, pack,
-                                reply_error, reply_ok, unpack)
+from cw_client.protocol import (MAX_MESSAGE_BYTES, PROTOCOL_MAJOR, PROTOCOL_VERSION, check_request, decode_values,
+                                pack, reply_error, reply_ok, unpack, unpack_frame)
 from cw_server.service.catalogue import Catalogue, check_modalities, observation_spec
 from cw_server.service.jobs import Job, JobQueue, spec_from_body
 from cw_server.service.replies import Entry, ReplyCache, fingerprint
@@ -34,6 +34,7 @@ from cw_server.service.workers import Worker
 log = logging.getLogger("cw_server.service")
 
 SESSION_OPS = ("reset", "step", "close")
+ZERO_COPY_BYTES = 64 * 1024  # replies this large (observations) go to ZeroMQ without a copy
 # The body fields each op accepts (docs/protocol.md section 5); anything else is refused,
 # so a misspelt option never silently falls back to a default.
 BODY_FIELDS = {
@@ -159,7 +160,8 @@ class Server:
     def _send(self, route: tuple, frame: bytes) -> None:
         identity, delimited = route
         try:
-            self.socket.send_multipart([identity, b"", frame] if delimited else [identity, frame], zmq.NOBLOCK)
+            parts = [identity, b"", frame] if delimited else [identity, frame]
+            self.socket.send_multipart(parts, zmq.NOBLOCK, copy=len(frame) < ZERO_COPY_BYTES)
         except zmq.ZMQError as error:  # the peer is gone; its reply stays cached for a retry
             log.info("reply not delivered: %s", error)
 
@@ -172,12 +174,18 @@ class Server:
         try:
             if len(payload) != 1:
                 raise InvalidArgument(f"a request is exactly one frame after the delimiter; got {len(payload)}")
-            message = unpack(payload[0])
+            message = unpack_frame(payload[0])
             if isinstance(message, dict):
-                request_id = message.get("id") if isinstance(message.get("id"), (str, int)) else None
+                found = message.get("id")
+                request_id = found if isinstance(found, (str, int)) and not isinstance(found, bool) else None
             request = check_request(message)
+            request["body"] = decode_values(request["body"])
         except ProtocolError as error:
             self._send(route, pack(reply_error(request_id, error.to_wire())))
+            return
+        except Exception as error:  # whatever a frame does, the loop survives it
+            log.exception("undecodable request")
+            self._send(route, pack(reply_error(request_id, InvalidArgument(f"undecodable request: {type(error).__name__}").to_wire())))
             return
         self._dispatch(route, request)
 
@@ -198,7 +206,10 @@ class Server:
         if self.stopping:
             self._send(route, pack(reply_error(request["id"], Unavailable("the server is shutting down").to_wire())))
             return
-        entry = self.replies.begin(key, request["id"], digest)
+        if key == "" or key in self.sessions:
+            entry = self.replies.begin(key, request["id"], digest)
+        else:  # an unknown session: answer, but keep no table for a token anyone can invent
+            entry = Entry(digest)
         op = request["op"]
         try:
             if op not in BODY_FIELDS:
@@ -318,6 +329,7 @@ class Server:
             return
         session = next(s for s in self.sessions.values() if s.worker is worker)
         (route, inner, entry), session.current = session.current, None
+        session.touched = time.monotonic()  # the lease runs from the reply: a slow open is not idle time
         if inner["op"] == "open":
             if header.get("ok"):
                 self._complete(entry, route, pack(reply_ok(inner["id"], {**session.info, **unpack(frame)["body"]})))
@@ -357,7 +369,7 @@ class Server:
 
     def _end_session(self, session: Session) -> None:
         self.sessions.pop(session.token, None)
-        self.replies.drop_session(session.token)
+        self.replies.retire_session(session.token)
         session.worker.retire()
         self.retired.append(session.worker)
         for route, inner, entry in session.queue:

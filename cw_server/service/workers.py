@@ -17,6 +17,8 @@ import traceback
 from multiprocessing.connection import Connection
 from typing import Callable
 
+import numpy as np
+
 from cw_client.errors import FailedPrecondition, Internal, InvalidArgument, NotFound, ProtocolError
 from cw_client.protocol import pack, reply_error, reply_ok, unpack
 
@@ -97,7 +99,7 @@ def _session_handler() -> Callable[[dict], tuple[dict, dict]]:
             if op == "reset":
                 return {"t": 0, "done": False}, current.reset()
             if op == "step":
-                result = current.step(body["action"])
+                result = current.step(wire_action(body["action"]))
                 return {"t": result["t"], "done": result["done"]}, result
             if op == "close":
                 record = current.wire_record()
@@ -110,6 +112,19 @@ def _session_handler() -> Callable[[dict], tuple[dict, dict]]:
         raise NotFound(f"session workers do not handle {op!r}")
 
     return handle
+
+
+def wire_action(value) -> np.ndarray:
+    """A step's action as the protocol allows it: a list of numbers or a numeric array map
+    (already decoded). Strings, bools and nested values are refused here, because numpy
+    would happily parse "0.5" or True as numbers; shape and finiteness are checked later."""
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind not in "iuf":
+            raise InvalidArgument(f"action arrays must be numeric (i, u or f dtype); got {value.dtype.str}")
+        return value
+    if not isinstance(value, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+        raise InvalidArgument(f"action must be a list of numbers or a numeric array; got {value!r:.80}")
+    return np.asarray(value, dtype=np.float64)
 
 
 def _validator_handler() -> Callable[[dict], tuple[dict, dict]]:

@@ -180,9 +180,6 @@ def test_a_session_does_not_expire_while_it_is_used(idle_server):
     assert session.close()["steps"] == session.t
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: the lease starts when `open` arrives (Session.touched) and is not "
-                                       "renewed by its reply, so an open slower than the idle timeout (a cold "
-                                       "worker) is reaped the moment it is answered")
 def test_a_slow_open_is_not_reaped_before_the_client_can_use_it(tmp_path):
     with LiveServer(tmp_path, "--idle-timeout", "1", "--spare-workers", "0") as server:
         started = time.monotonic()
@@ -195,9 +192,6 @@ def test_a_slow_open_is_not_reaped_before_the_client_can_use_it(tmp_path):
 
 # --- a frame that crashes the server -----------------------------------------------------
 
-@pytest.mark.xfail(strict=True, reason="BUG: cw_client.protocol._from_wire recurses per nesting level; "
-                                       "a 600-deep list (1.2 kB) raises RecursionError out of the server "
-                                       "loop and the server exits with status 1")
 def test_deeply_nested_values_are_refused_not_fatal(tmp_path):
     nested = 0
     for _ in range(600):

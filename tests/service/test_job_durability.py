@@ -117,10 +117,6 @@ def test_a_job_killed_with_the_server_resumes_after_restart(state):
     assert [r["job"] for r in results] == [state["first"], job]  # oldest first, nothing lost
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: job processes are not tied to the server's life: after a SIGKILL "
-                                       "of the server the evaluation runs on unsupervised, while a restarted "
-                                       "server re-queues the job (still 'running' on disk) and starts a second "
-                                       "process on the same job folder")
 def test_a_server_killed_hard_leaves_no_job_process_behind(state):
     server = state["server"]
     with Raw(server.address) as raw:

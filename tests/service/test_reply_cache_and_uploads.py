@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from cw_client.errors import FailedPrecondition, InvalidArgument, NotFound, ResourceExhausted
-from cw_server.service.replies import SESSION_REPLIES, ReplyCache, fingerprint
+from cw_server.service.replies import ENDED_SESSIONS, SESSION_REPLIES, ReplyCache, fingerprint
 from cw_server.service.uploads import UploadStore
 
 
@@ -42,7 +42,10 @@ def test_eviction_keeps_the_latest_replies_and_never_an_entry_in_flight():
     cache.begin("s", "next", b"dn").frame = b"x"
     assert cache.lookup("s", 0, b"d0") is None
     assert cache.lookup("s", SESSION_REPLIES + 4, b"d%d" % (SESSION_REPLIES + 4)) is not None
-    cache.drop_session("s")
+    cache.retire_session("s")
+    assert cache.lookup("s", "next", b"dn") is not None  # a retried close still finds its reply
+    for i in range(ENDED_SESSIONS):
+        cache.retire_session(f"later-{i}")
     assert cache.lookup("s", "next", b"dn") is None
 
 

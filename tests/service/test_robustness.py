@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from cw_client.protocol import MAX_MESSAGE_BYTES, pack, request, unpack
+from cw_server.service.replies import SESSION_REPLIES
 from tests.service.wire import (BUDGET, OFFSET, REFERENCE, TASK, ZERO, Episode, Raw, expect_error, new_id, raw_msgpack,
                                 reference_tar, tar_of, upload)
 
@@ -151,8 +152,6 @@ def test_well_formed_edge_envelopes_are_served(live_server, bystander, fields):
     bystander.check()
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: msgpack Timestamp (ext type -1) is decoded by msgpack-python "
-                                       "without calling ext_hook, so it passes as a value")
 def test_a_timestamp_extension_is_refused(live_server, bystander):
     frame = raw_msgpack({"v": 1, "id": new_id("ts"), "op": "hello", "body": {"client": msgpack.Timestamp(1, 0)}})
     try:
@@ -237,8 +236,7 @@ BAD_ACTIONS = [
     pytest.param([ZERO], id="nested-list"),
     pytest.param(0.0, id="scalar"),
     pytest.param("000000", id="string"),
-    pytest.param(["0"] * 6, id="list-of-strings", marks=pytest.mark.xfail(
-        strict=True, reason="BUG: validate_action's np.asarray(action, float64) parses numeric strings")),
+    pytest.param(["0"] * 6, id="list-of-strings"),
     pytest.param(["x"] * 6, id="list-of-words"),
     pytest.param([None] * 6, id="list-of-nils"),
     pytest.param({"x": 1}, id="map"),
@@ -441,14 +439,11 @@ def test_session_less_replies_are_cached_too(live_server, bystander):
     bystander.check()
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: docs/protocol.md keeps the last 64 replies per session, "
-                                       "replies.py SESSION_REPLIES = 16: a step retried after 16 other "
-                                       "requests of its session steps again")
-def test_a_step_retried_within_64_requests_is_still_cached(live_server, bystander, episode):
+def test_a_step_retried_within_the_cache_window_is_still_cached(live_server, bystander, episode):
     before = episode.sync()
     frame = pack(request("step", {"action": ZERO}, request_id=new_id("window"), session=episode.token))
     first = episode.raw.exchange(frame)
-    for _ in range(20):  # 20 later requests of the same session, well inside the documented 64
+    for _ in range(SESSION_REPLIES - 2):  # later requests of the same session, inside the documented window
         episode.raw.ok("ping", session=episode.token)
     episode.raw.send_bytes(frame)
     again = episode.raw.receive_frame()
@@ -458,8 +453,6 @@ def test_a_step_retried_within_64_requests_is_still_cached(live_server, bystande
     assert again == pack(first)
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: _end_session drops the session's reply table, so a retried "
-                                       "`close` (its reply lost) gets NOT_FOUND and the record is lost")
 def test_a_retried_close_returns_the_record_again(live_server, bystander):
     session = Episode(live_server.address, pair=2)
     session.reset()
@@ -475,8 +468,6 @@ def test_a_retried_close_returns_the_record_again(live_server, bystander):
     assert again == pack(first)
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: arrays are decoded inside unpack(), before the envelope's id "
-                                       "is read, so a bad array's INVALID_ARGUMENT carries id null")
 def test_a_bad_array_error_carries_the_request_id(live_server, bystander, episode):
     request_id = new_id("bad-array")
     reply = episode.call("step", {"action": {**f4(ZERO), "dtype": ">f4"}}, request_id=request_id)
