@@ -26,8 +26,9 @@ from cw_client.errors import (FailedPrecondition, Internal, InvalidArgument, Not
 from cw_client.protocol import (MAX_MESSAGE_BYTES, PROTOCOL_MAJOR, PROTOCOL_VERSION, check_request, decode_values,
                                 pack, reply_error, reply_ok, unpack, unpack_frame)
 from cw_server.service.catalogue import Catalogue, check_modalities, observation_spec
-from cw_server.service.jobs import Job, JobQueue, spec_from_body
+from cw_server.service.jobs import JobQueue
 from cw_server.service.replies import Entry, ReplyCache, fingerprint
+from cw_server.service.submissions import Submissions
 from cw_server.service.uploads import UploadStore
 from cw_server.service.workers import Worker
 
@@ -86,8 +87,8 @@ class Server:
         self.jobs = JobQueue(state / "jobs", parallel=config.job_parallel)
         self.sessions: dict[str, Session] = {}
         self.spares: list[Worker] = []
-        self.validator: Worker | None = None
-        self.validating: deque = deque()  # (route, request, entry, upload id, body) in validator order
+        self.submissions = Submissions(self.catalogue, self.uploads, self.jobs, job_threads=config.job_threads,
+                                       complete=self._complete)
         self.retired: list[Worker] = []  # closed workers whose processes are still exiting
         self.stopping = False
         self.context = zmq.Context()
@@ -106,7 +107,7 @@ class Server:
             "job_result": lambda r: self.jobs.result(r["body"].get("job")),
             "cancel": lambda r: self.jobs.cancel(r["body"].get("job")), "results": lambda r: self.jobs.results(),
         }
-        self.deferred = {"open": self.op_open, "submit": self.op_submit, **{op: self.op_session for op in SESSION_OPS}}
+        self.deferred = {"open": self.op_open, "submit": self.submissions.submit, **{op: self.op_session for op in SESSION_OPS}}
         if set(self.handlers) | set(self.deferred) != set(BODY_FIELDS):
             raise RuntimeError("every op in BODY_FIELDS needs exactly one handler")
 
@@ -116,7 +117,7 @@ class Server:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._request_stop)
         self._refill_spares()
-        self.validator = Worker("validator")
+        self.submissions.start()
         log.info("serving protocol %s on %s", PROTOCOL_VERSION, self.config.bind)
         try:
             while not self.stopping:
@@ -128,8 +129,8 @@ class Server:
         self.stopping = True
 
     def _workers(self) -> list[Worker]:
-        workers = [s.worker for s in self.sessions.values()] + self.spares
-        return workers + ([self.validator] if self.validator else [])
+        validator = self.submissions.validator
+        return [s.worker for s in self.sessions.values()] + self.spares + ([validator] if validator else [])
 
     def _poll_once(self) -> None:
         poller = zmq.Poller()
@@ -144,7 +145,10 @@ class Server:
             return  # interrupted by a signal: the loop condition decides
         for fd, worker in by_fd.items():
             if fd in events:
-                self._on_worker(worker)
+                try:
+                    self._on_worker(worker)
+                except Exception:  # a server bug must cost at most that worker's request, never the loop
+                    log.exception("handling a worker's message failed")
         if self.socket in events:
             for _ in range(64):  # drain a burst without starving the workers
                 try:
@@ -317,8 +321,8 @@ class Server:
             self._worker_died(session.worker)
 
     def _on_worker(self, worker: Worker) -> None:
-        if worker is self.validator:
-            self._on_validator()
+        if worker is self.submissions.validator:
+            self.submissions.on_validator()
             return
         received = worker.receive()
         if received is None:
@@ -348,10 +352,6 @@ class Server:
             self._pump(session)
 
     def _worker_died(self, worker: Worker) -> None:
-        if worker is self.validator:
-            self._fail_validations("the checkpoint validator died")
-            self.validator = Worker("validator")
-            return
         if worker in self.spares:
             self.spares.remove(worker)
             self._refill_spares()
@@ -384,51 +384,6 @@ class Server:
         self.uploads.reap(self.config.idle_timeout_s)
         self.retired = [w for w in self.retired if not w.finished()]
 
-    # --- submissions ---------------------------------------------------------------------
-
-    def op_submit(self, route: tuple, request: dict, entry: Entry) -> None:
-        body = request["body"]
-        task = self.catalogue.task(body.get("task"))
-        spec_from_body(body, task, self.config.job_threads)  # refuse a bad spec before validating anything
-        upload = self.uploads.verify(body.get("upload"))
-        if any(item[3] == upload.id for item in self.validating):
-            raise FailedPrecondition(f"upload {upload.id} is already being submitted")
-        self.validating.append((route, request, entry, upload.id, body))
-        self.validator.send({"id": request["id"], "op": "validate", "body": {"path": str(upload.path)}})
-
-    def _on_validator(self) -> None:
-        received = self.validator.receive()
-        if received is None:
-            self._worker_died(self.validator)
-            return
-        header, frame = received
-        if header.get("ready") or not self.validating:
-            return
-        route, request, entry, upload_id, body = self.validating.popleft()
-        if not header.get("ok"):
-            self._complete(entry, route, frame)
-            return
-        checked = unpack(frame)["body"]
-        try:
-            task = body["task"]
-            if checked["task"] is not None and checked["task"] != task:
-                raise InvalidArgument(f"the checkpoint was trained for task {checked['task']!r}, not {task!r}")
-            spec = spec_from_body(body, task, self.config.job_threads)
-            job_id = self.jobs.new_id()
-            self.uploads.take(upload_id, self.jobs.folder(job_id) / "checkpoint.tar")
-            job = Job(id=job_id, name=spec.name or checked["checkpoint_sha256"][:12], task=task,
-                      spec=spec.to_dict(), checkpoint_sha256=checked["checkpoint_sha256"],
-                      total=len(spec.pairs()) * len(spec.seeds))
-            self.jobs.add(job)
-            self._complete(entry, route, pack(reply_ok(request["id"], {"job": job_id, "state": job.state})))
-        except ProtocolError as error:
-            self._complete(entry, route, pack(reply_error(request["id"], error.to_wire())))
-
-    def _fail_validations(self, message: str) -> None:
-        while self.validating:
-            route, request, entry, _, _ = self.validating.popleft()
-            self._complete(entry, route, pack(reply_error(request["id"], Internal(message).to_wire())))
-
     # --- shutdown ------------------------------------------------------------------------
 
     def shutdown(self) -> None:
@@ -436,9 +391,10 @@ class Server:
         self.stopping = True
         for session in list(self.sessions.values()):
             self._end_session(session)
-        for worker in self.spares + self.retired + ([self.validator] if self.validator else []):
+        for worker in self.spares + self.retired:
             worker.stop(timeout_s=0.5)
         self.spares.clear()
+        self.submissions.stop()
         self.jobs.stop()
         self.socket.close()
         self.context.term()

@@ -95,8 +95,11 @@ class UploadStore:
         return upload
 
     def take(self, upload_id: str, destination: Path) -> None:
-        """Move a verified upload to `destination` and forget it."""
-        upload = self.uploads.pop(upload_id)
+        """Move a verified upload to `destination` and forget it (NotFound if it expired
+        meanwhile, e.g. while the validator was checking it)."""
+        upload = self.uploads.pop(upload_id, None)
+        if upload is None:
+            raise NotFound(f"upload {upload_id} expired before it could be queued; upload again")
         destination.parent.mkdir(parents=True, exist_ok=True)
         os.replace(upload.path, destination)
 

@@ -1,0 +1,88 @@
+"""Checkpoint submissions: a verified upload is checked by the validator process, then queued.
+
+The safe checkpoint loader needs torch and takes a moment, so it runs in its own worker
+process ("validator") and the socket loop only waits for its answer. Submissions are
+validated in arrival order; a malformed checkpoint is refused with the loader's reason
+and leaves the upload and the job queue as they were.
+"""
+from __future__ import annotations
+
+from collections import deque
+from typing import Callable
+
+from cw_client.errors import FailedPrecondition, Internal, InvalidArgument, ProtocolError
+from cw_client.protocol import pack, reply_error, reply_ok, unpack
+from cw_server.service.catalogue import Catalogue
+from cw_server.service.jobs import Job, JobQueue, spec_from_body
+from cw_server.service.replies import Entry
+from cw_server.service.uploads import UploadStore
+from cw_server.service.workers import Worker
+
+Complete = Callable[[Entry, tuple, bytes], None]  # answer a request (and its parked retries)
+
+
+class Submissions:
+    def __init__(self, catalogue: Catalogue, uploads: UploadStore, jobs: JobQueue, *, job_threads: int,
+                 complete: Complete) -> None:
+        self.catalogue, self.uploads, self.jobs = catalogue, uploads, jobs
+        self.job_threads = job_threads
+        self.complete = complete
+        self.validator: Worker | None = None
+        self.pending: deque = deque()  # (route, request, entry, upload id), in validator order
+
+    def start(self) -> None:
+        self.validator = Worker("validator")
+
+    def submit(self, route: tuple, request: dict, entry: Entry) -> None:
+        """Check what can be checked here, then hand the file to the validator."""
+        body = request["body"]
+        task = self.catalogue.task(body.get("task"))
+        spec_from_body(body, task, self.job_threads)  # refuse a bad spec before validating anything
+        upload = self.uploads.verify(body.get("upload"))
+        if any(item[3] == upload.id for item in self.pending):
+            raise FailedPrecondition(f"upload {upload.id} is already being submitted")
+        self.pending.append((route, request, entry, upload.id))
+        self.validator.send({"id": request["id"], "op": "validate", "body": {"path": str(upload.path)}})
+
+    def on_validator(self) -> None:
+        """The validator answered (or died): queue the job or pass its refusal on."""
+        received = self.validator.receive()
+        if received is None:
+            self._validator_died()
+            return
+        header, frame = received
+        if header.get("ready") or not self.pending:
+            return
+        route, request, entry, upload_id = self.pending.popleft()
+        if not header.get("ok"):
+            self.complete(entry, route, frame)
+            return
+        try:
+            job = self._queue(request["body"], upload_id, unpack(frame)["body"])
+            self.complete(entry, route, pack(reply_ok(request["id"], {"job": job.id, "state": job.state})))
+        except ProtocolError as error:
+            self.complete(entry, route, pack(reply_error(request["id"], error.to_wire())))
+
+    def _queue(self, body: dict, upload_id: str, checked: dict) -> Job:
+        task = body["task"]
+        if checked["task"] is not None and checked["task"] != task:
+            raise InvalidArgument(f"the checkpoint was trained for task {checked['task']!r}, not {task!r}")
+        spec = spec_from_body(body, task, self.job_threads)
+        job_id = self.jobs.new_id()
+        self.uploads.take(upload_id, self.jobs.folder(job_id) / "checkpoint.tar")
+        job = Job(id=job_id, name=spec.name or checked["checkpoint_sha256"][:12], task=task, spec=spec.to_dict(),
+                  checkpoint_sha256=checked["checkpoint_sha256"], total=len(spec.pairs()) * len(spec.seeds))
+        self.jobs.add(job)
+        return job
+
+    def _validator_died(self) -> None:
+        while self.pending:
+            route, request, entry, _ = self.pending.popleft()
+            error = Internal("the checkpoint validator died; submit again")
+            self.complete(entry, route, pack(reply_error(request["id"], error.to_wire())))
+        self.validator.retire()
+        self.validator = Worker("validator")
+
+    def stop(self) -> None:
+        if self.validator is not None:
+            self.validator.stop(timeout_s=0.5)
