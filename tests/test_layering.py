@@ -1,0 +1,51 @@
+"""Data flows one way: no stage imports a later one, and the thin client imports no server code.
+
+sim -> tasks -> data -> model -> planning -> eval -> service; `cli` sits on top. The
+shared helpers (paths, provenance) may be used by every stage, `env` (the Gymnasium face
+of a task) by every stage from data on, `viz` by the command line only.
+"""
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+STAGES = ["sim", "tasks", "data", "model", "planning", "eval", "service", "cli"]
+RANK = {**{stage: i for i, stage in enumerate(STAGES)}, "paths": -1, "provenance": -1, "env": 1.5, "viz": 6.5}
+
+
+def imported_modules(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text())
+    names = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+    return names
+
+
+def stage_of(module: str) -> str | None:
+    parts = module.split(".")
+    return parts[1] if parts[0] == "cw_server" and len(parts) > 1 else None
+
+
+def test_no_stage_imports_a_later_stage():
+    violations = []
+    for path in sorted((ROOT / "cw_server").rglob("*.py")):
+        own = path.relative_to(ROOT / "cw_server").parts[0].removesuffix(".py")
+        if own == "__init__":
+            continue
+        for module in imported_modules(path):
+            target = stage_of(module)
+            if target is not None and RANK[target] > RANK[own]:
+                violations.append(f"{path.relative_to(ROOT)} ({own}) imports {module} ({target})")
+    assert not violations, "\n".join(violations)
+
+
+def test_the_thin_client_imports_no_server_code_and_no_heavy_dependency():
+    heavy = ("cw_server", "torch", "pybullet", "open3d", "gymnasium")
+    violations = [f"{path.relative_to(ROOT)} imports {module}"
+                  for path in sorted((ROOT / "cw_client").rglob("*.py"))
+                  for module in imported_modules(path) if module.split(".")[0] in heavy]
+    assert not violations, "\n".join(violations)
