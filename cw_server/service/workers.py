@@ -23,12 +23,18 @@ from cw_client.errors import FailedPrecondition, Internal, InvalidArgument, NotF
 from cw_client.protocol import pack, reply_error, reply_ok, unpack
 
 _CONTEXT = multiprocessing.get_context("spawn")
+# A session steps one simulation: thread pools in numpy's BLAS or open3d's OpenMP would only
+# fight the other sessions for the cores. These must be in the environment the child starts
+# with, because the spawned interpreter imports numpy before any of our code runs.
+SINGLE_THREADED = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
 class Worker:
     """The server's end of one worker process."""
 
     def __init__(self, handler: str) -> None:
+        for name, value in SINGLE_THREADED.items():
+            os.environ.setdefault(name, value)  # inherited by the spawned child
         parent, child = _CONTEXT.Pipe(duplex=True)
         self.process = _CONTEXT.Process(target=_worker_main, args=(child, handler), daemon=True)
         self.process.start()
@@ -146,7 +152,6 @@ HANDLERS = {"session": _session_handler, "validator": _validator_handler}
 
 def _worker_main(conn: Connection, handler: str) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the server decides when workers stop
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
     handle = HANDLERS[handler]()
     conn.send_bytes(pack({"ready": True}))
     while True:
