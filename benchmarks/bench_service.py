@@ -20,13 +20,13 @@ Every figure is measured in this run, including its baseline:
     times after a common barrier (after 3 untimed warm-up steps each), median of
     `--repeats` rounds.
 
-The server is a subprocess on a free loopback port (tests/live_server.py), started with
+The server is a subprocess on a free loopback port (cw_server/service/launcher.py), started with
 `--spare-workers 8`; every measurement starts once the server's worker processes are idle
 (an `open` makes the server start a replacement spare, whose imports would otherwise
 compete with the timed steps). Not pinned: the client, the server loop and the session
 worker are three processes. Run from the repository root:
 
-    /tmp/venv/bin/python benchmarks/bench_service.py [--steps 300] [--rounds 10] [--repeats 3] [--concurrent-steps 60]
+    .venv/bin/python benchmarks/bench_service.py [--steps 300] [--rounds 10] [--repeats 3] [--concurrent-steps 60]
 """
 from __future__ import annotations
 
