@@ -51,7 +51,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from cw_client.modalities import ALL_MODALITIES, POINTCLOUD, tactile_force_field_key
 from cw_client.protocol import pack, reply_ok, request, unpack
 from cw_server.eval.stream import StreamEpisode
-from tests.live_server import LiveServer
+from cw_server.service.launcher import ServerProcess as LiveServer
 from tests.service.wire import wait_children_idle
 
 TASK, OFFSET, PAIR = "insertion_usb", 48, 0
