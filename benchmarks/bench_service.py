@@ -51,7 +51,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from cw_client.modalities import ALL_MODALITIES, POINTCLOUD, tactile_force_field_key
 from cw_client.protocol import pack, reply_ok, request, unpack
 from cw_server.eval.stream import StreamEpisode
-from cw_server.service.launcher import ServerProcess as LiveServer
+from cw_server.service.launcher import ServerProcess
 from tests.service.wire import wait_children_idle
 
 TASK, OFFSET, PAIR = "insertion_usb", 48, 0
@@ -140,12 +140,12 @@ def breakdown(modalities: tuple[str, ...], samples: int = 30) -> dict[str, float
             "unpack": statistics.median(unpack_ms), "bytes": size}
 
 
-def settle(server: LiveServer) -> None:
+def settle(server: ServerProcess) -> None:
     """Wait until the spare workers an `open` made the server start have finished importing."""
     wait_children_idle(server.process.pid, quiet_s=1.0)
 
 
-def compare(server: LiveServer, modalities: tuple[str, ...], steps: int, rounds: int) -> dict:
+def compare(server: ServerProcess, modalities: tuple[str, ...], steps: int, rounds: int) -> dict:
     """Both paths in alternating rounds (the machine is shared: slow spells hit both alike)."""
     episode = StreamEpisode(TASK, OFFSET, PAIR, modalities)
     client = Client(server.address, modalities)
@@ -176,7 +176,7 @@ def _client_round(session: Client, steps: int, barrier: threading.Barrier, failu
         failures.append(error)
 
 
-def throughput(server: LiveServer, clients: int, steps: int, repeats: int) -> dict:
+def throughput(server: ServerProcess, clients: int, steps: int, repeats: int) -> dict:
     sessions = [Client(server.address, PC_FF, pair=i) for i in range(clients)]
     rates = []
     try:
@@ -220,7 +220,7 @@ def main() -> None:
         parser.error("--concurrent-steps must be in 1..60 (one episode of offset 48)")
 
     with tempfile.TemporaryDirectory(prefix="bench_service_") as state:
-        server = LiveServer(Path(state), "--spare-workers", str(max(args.clients)), "--job-threads", "1").start()
+        server = ServerProcess(Path(state), "--spare-workers", str(max(args.clients)), "--job-threads", "1").start()
         try:
             settle(server)
             print(f"task {TASK}, offset {OFFSET}, pair {PAIR}, zero actions; server {server.address}; "
