@@ -49,3 +49,16 @@ def test_the_thin_client_imports_no_server_code_and_no_heavy_dependency():
                   for path in sorted((ROOT / "cw_client").rglob("*.py"))
                   for module in imported_modules(path) if module.split(".")[0] in heavy]
     assert not violations, "\n".join(violations)
+
+
+def test_the_server_loop_and_command_line_do_not_import_torch():
+    """The socket loop validates and queues jobs; models load only in job and validator
+    processes, so the long-running server stays small (127 MB instead of 306 MB) and starts fast."""
+    import subprocess
+    import sys
+
+    code = ("import sys, cw_server.cli.main, cw_server.service.server; "
+            "print(sorted(m for m in ('torch', 'safetensors') if m in sys.modules))")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip().splitlines()[-1] == "[]"

@@ -3,16 +3,15 @@ sessions, scored with the standard metrics; a baseline any policy process can be
 from __future__ import annotations
 
 import argparse
-import json
-import os
 from pathlib import Path
-from typing import Any, Callable
+from typing import Callable
 
 import numpy as np
 
 from cw_client.cli_commands.common import int_list, positive_int, server_command
 from cw_client.client import Client
 from cw_client.jobs import Policy, play_benchmark
+from cw_client.jsonfile import write_json
 from cw_client.metrics import table
 
 
@@ -53,27 +52,6 @@ def _print_record(record: dict) -> None:
           f"{100 * record['final_errors']['object_position_m']:.1f} cm", flush=True)
 
 
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
-
-
-def write_json_atomically(path: Path, data: dict) -> None:
-    """Write to a temporary file beside PATH, then rename: a reader never sees half a file."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "w") as f:
-            json.dump(data, f, indent=2, default=_jsonable)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def _run(args: argparse.Namespace, client: Client) -> int:
     shape = tuple(client.task_spec(args.task)["action"]["shape"])
     policy = POLICIES[args.policy](shape, args.seed)
@@ -81,7 +59,7 @@ def _run(args: argparse.Namespace, client: Client) -> int:
                              seed=args.seed, on_record=_print_record)
     print(table(summary))
     if args.out is not None:
-        write_json_atomically(args.out, summary)
+        write_json(args.out, summary)
     return 0
 
 

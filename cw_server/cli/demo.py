@@ -9,7 +9,6 @@ and stops the server. The default slice is the first 5 pairs of each goal offset
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
 from pathlib import Path
@@ -17,6 +16,7 @@ from pathlib import Path
 from cw_client.client import Client
 from cw_client.errors import ProtocolError
 from cw_client.jobs import JobFailed, submit_checkpoint, wait
+from cw_client.jsonfile import write_json
 from cw_client.metrics import table
 from cw_server.paths import REFERENCE_CHECKPOINT, REFERENCE_TASK
 from cw_server.service.launcher import ServerProcess
@@ -58,11 +58,8 @@ def run(args: argparse.Namespace) -> int:
                 print(f"\ncw-server demo: {type(error).__name__}: {error}", file=sys.stderr)
                 return 2
             print(file=sys.stderr)
-    args.out.mkdir(parents=True, exist_ok=True)
     out = args.out / "metrics_summary.json"
-    temporary = out.with_name(f".{out.name}.tmp")
-    temporary.write_text(json.dumps(summary, indent=2) + "\n")
-    temporary.replace(out)
+    write_json(out, summary)
     rate = summary["overall"]["success_rate"]["mean"]
     print(f"{args.task}, checkpoint {summary['submission']['checkpoint_sha256'][:12]}, "
           f"benchmark {summary['benchmark']['version']}: success {rate:.1%}")

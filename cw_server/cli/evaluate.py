@@ -7,8 +7,7 @@ from pathlib import Path
 
 from cw_client.metrics import table
 from cw_server.data.pairs import OFFSETS
-from cw_server.eval.evaluation import EvaluationSpec, Progress, evaluate_checkpoint
-from cw_server.model.checkpoint import CheckpointError
+from cw_server.eval.spec import EvaluationSpec
 from cw_server.planning.precision import ROLLOUT_PRECISIONS
 
 
@@ -32,6 +31,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from cw_server.eval.evaluation import Progress, evaluate_checkpoint  # torch: only when evaluating
+    from cw_server.model.checkpoint import CheckpointError
+
     def progress(p: Progress) -> None:
         last = p.last or {}
         print(f"\r{p.done}/{p.total} episodes (last: offset {last.get('offset')}, "

@@ -12,8 +12,6 @@ import sys
 from pathlib import Path
 
 from cw_server.data.dataset import load_dataset
-from cw_server.model.checkpoint import CheckpointError, load_checkpoint
-from cw_server.planning.rollout_eval import ACTION_KINDS, latent_prediction_error
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -27,6 +25,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from cw_server.model.checkpoint import CheckpointError, load_checkpoint  # torch: only when run
+    from cw_server.planning.rollout_eval import ACTION_KINDS, latent_prediction_error
+
     try:
         model = load_checkpoint(args.checkpoint).model
         dataset = load_dataset(args.data)

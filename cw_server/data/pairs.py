@@ -91,6 +91,11 @@ class TaskPairs:
     def with_offset(self, offset: int) -> list[Pair]:
         return [self[i] for i in np.flatnonzero(self.arrays["offset"] == offset)]
 
+    def index_in_offset(self, pair: Pair) -> int:
+        """`pair`'s position among its offset's pairs in file order: how the protocol names
+        a pair (offset 12, pair 0..99) and how episode records report it."""
+        return int(np.count_nonzero(self.arrays["offset"][:pair.index] == pair.offset))
+
     @property
     def sha256(self) -> str:
         return content_hash(self.arrays)

@@ -7,17 +7,12 @@ their offset (0..99), the way `open` asks for them.
 """
 from __future__ import annotations
 
-from cw_server.data.pairs import Pair, TaskPairs
 from cw_server.planning.runner import EpisodeRecord
 
 
-def index_in_offset(pairs: TaskPairs, pair: Pair) -> int:
-    """The wire index of `pair`: its position among its offset's pairs in file order."""
-    return [p.index for p in pairs.with_offset(pair.offset)].index(pair.index)
-
-
 def wire_record(record: EpisodeRecord, *, seed: int, pair: int) -> dict:
-    """`record` as the protocol's episode record; `pair` is the wire index (index_in_offset)."""
+    """`record` as the protocol's episode record; `pair` is the wire index
+    (TaskPairs.index_in_offset)."""
     return {
         "task": record.task_id, "pair": int(pair), "offset": int(record.offset),
         "budget": int(record.budget), "seed": int(seed), "steps": int(record.steps), "success": bool(record.success),

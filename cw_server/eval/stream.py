@@ -11,7 +11,7 @@ import numpy as np
 
 from cw_server.data.pairs import goal_observation, load_pairs
 from cw_server.env import make_env
-from cw_server.eval.records import index_in_offset, wire_record
+from cw_server.eval.records import wire_record
 from cw_server.planning.runner import EpisodeRecord
 from cw_server.sim.controller import validate_action
 from cw_server.sim.state import SimState
@@ -28,7 +28,7 @@ class StreamEpisode:
         if not 0 <= pair < len(chosen):
             raise IndexError(f"pair {pair} out of range: offset {offset} of {task} has {len(chosen)} pairs")
         self.pair = chosen[pair]
-        self.wire_pair = index_in_offset(pairs, self.pair)
+        self.wire_pair = pairs.index_in_offset(self.pair)
         self.seed = int(seed)
         self.env = make_env(task, modalities=modalities, seed=seed)
         self.record: EpisodeRecord | None = None

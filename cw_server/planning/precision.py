@@ -10,18 +10,20 @@ not reproduce training-time numbers. Three choices, measured in benchmarks/RESUL
   quantisation: activations are quantised on the fly, accumulation in int32); about 4x
   faster at D = 1024 on 2 threads, 1.3 % relative latent error after 6 steps.
 
-Costs are always summed in float32 on the rollout's output.
+Costs are always summed in float32 on the rollout's output. Importing this module does not
+import torch (the server's socket loop and command line read ROLLOUT_PRECISIONS from it).
 """
 from __future__ import annotations
 
 import warnings
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
-import torch
+if TYPE_CHECKING:  # torch is imported where it is used, so the names here cost nothing to import
+    import torch
 
 ROLLOUT_PRECISIONS = ("float32", "bfloat16", "int8")
 
-Rollout = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+Rollout = Callable[["torch.Tensor", "torch.Tensor"], "torch.Tensor"]
 
 
 def candidate_rollout(model, precision: str) -> Rollout:
@@ -29,6 +31,8 @@ def candidate_rollout(model, precision: str) -> Rollout:
 
     int8 needs the reference model's interface (a `predictor` GRUCell and a `rollout`
     that accepts a replacement cell); any other model gets a clear ValueError."""
+    import torch
+
     if precision not in ROLLOUT_PRECISIONS:
         raise ValueError(f"rollout precision must be one of {ROLLOUT_PRECISIONS}; got {precision!r}")
     if precision == "float32":
@@ -51,6 +55,8 @@ def quantised_gru_cell(cell: torch.nn.GRUCell) -> torch.nn.Module:
 
     torch.ao.quantization is marked deprecated in favour of torchao (not a dependency here)
     but ships and works in every torch this project allows; its warning is silenced here."""
+    import torch
+
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         from torch.ao.quantization import quantize_dynamic

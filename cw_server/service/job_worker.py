@@ -12,7 +12,9 @@ import json
 import sys
 from pathlib import Path
 
-from cw_server.eval.evaluation import EvaluationSpec, Progress, evaluate_checkpoint, write_json
+from cw_client.jsonfile import write_json
+from cw_server.eval.evaluation import Progress, evaluate_checkpoint
+from cw_server.eval.spec import EvaluationSpec
 
 
 def main(folder: str) -> int:

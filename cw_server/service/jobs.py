@@ -20,7 +20,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from cw_client.errors import Cancelled, FailedPrecondition, InvalidArgument, NotFound
-from cw_server.eval.evaluation import EvaluationSpec, write_json
+from cw_client.jsonfile import write_json
+from cw_server.eval.spec import EvaluationSpec
 from cw_server.provenance import now
 
 PR_SET_PDEATHSIG = 1

@@ -11,7 +11,8 @@ from cw_server.data.pairs import OFFSETS
 from cw_server.model.checkpoint import save_checkpoint
 from cw_server.model.config import ModelConfig
 from cw_server.model.world_model import WorldModel
-from cw_server.eval.evaluation import EvaluationSpec, evaluate_checkpoint
+from cw_server.eval.evaluation import evaluate_checkpoint
+from cw_server.eval.spec import EvaluationSpec
 
 
 @pytest.fixture(scope="module")

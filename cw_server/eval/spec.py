@@ -1,0 +1,62 @@
+"""What an evaluation plays: task, goal offsets, pairs per offset, planner seeds and how.
+
+Kept apart from the evaluation itself (evaluation.py, which needs torch) so that the
+server's socket loop can validate a submission's spec and queue it without importing any
+model code.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+from cw_server.data.pairs import OFFSETS, Pair, load_pairs
+from cw_server.planning.precision import ROLLOUT_PRECISIONS
+
+
+@dataclass(frozen=True)
+class EvaluationSpec:
+    """What is evaluated: the pairs (offsets x first `pairs_per_offset`, None = all), the
+    planner seeds, and how (lockstep environments, torch threads, rollout precision)."""
+
+    task: str
+    offsets: tuple[int, ...] = OFFSETS
+    pairs_per_offset: int | None = None
+    seeds: tuple[int, ...] = (0,)
+    envs: int = 4
+    threads: int = 2
+    rollout_precision: str = "float32"
+    name: str | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "offsets", tuple(int(o) for o in self.offsets))
+        object.__setattr__(self, "seeds", tuple(int(s) for s in self.seeds))
+        problems = [
+            (not self.offsets or any(o not in OFFSETS for o in self.offsets) or len(set(self.offsets)) != len(self.offsets),
+             f"offsets must be distinct values of {OFFSETS}"),
+            (self.pairs_per_offset is not None and self.pairs_per_offset < 1, "pairs_per_offset must be >= 1 or None"),
+            (not self.seeds or any(s < 0 for s in self.seeds) or len(set(self.seeds)) != len(self.seeds),
+             "seeds must be distinct non-negative ints"),
+            (self.envs < 1, "envs must be >= 1"),
+            (self.threads < 1, "threads must be >= 1"),
+            (self.rollout_precision not in ROLLOUT_PRECISIONS, f"rollout_precision must be one of {ROLLOUT_PRECISIONS}"),
+        ]
+        for bad, message in problems:
+            if bad:
+                raise ValueError(f"{message}; got {self}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def pairs(self) -> list[Pair]:
+        """The selected pairs, offset by offset, each offset's first N in file order."""
+        pairs = load_pairs(self.task)
+        return [p for offset in self.offsets for p in pairs.with_offset(offset)[:self.pairs_per_offset]]
+
+    def chunks(self) -> list[tuple[int, list[Pair]]]:
+        """(planner seed, lockstep batch of pairs) units, in the order they are played."""
+        pairs = self.pairs()
+        return [(seed, pairs[i:i + self.envs]) for seed in self.seeds for i in range(0, len(pairs), self.envs)]
+
+    def wire_indices(self) -> dict[int, int]:
+        """Global pair index -> its wire index (position within its offset)."""
+        pairs = load_pairs(self.task)
+        return {p.index: pairs.index_in_offset(p) for p in self.pairs()}
