@@ -27,3 +27,10 @@ bash scripts/c_client_deps.sh
 python3 -m venv .venv
 .venv/bin/python -m pip install --quiet -c constraints.txt -e ".[server,dev]"
 echo "installed into .venv: $(.venv/bin/python -c 'import cw_server, pybullet, torch, open3d; print("cw_server ok, torch", torch.__version__, "open3d", open3d.__version__)' 2>/dev/null | tail -1)"
+
+# The optional Node.js client (cw_client/js) and its test: its two npm packages, pinned by
+# package-lock.json. Without npm (or the registry) it is skipped with a note, not an error.
+if command -v npm >/dev/null; then
+  (cd cw_client/js && npm ci --no-audit --no-fund --loglevel=error >/dev/null) \
+    || echo "note: npm ci in cw_client/js failed; the JavaScript client's tests will say so" >&2
+fi
