@@ -91,6 +91,7 @@ class Server:
                                        complete=self._complete)
         self.retired: list[Worker] = []  # closed workers whose processes are still exiting
         self.stopping = False
+        self.housekeeping_due = 0.0
         self.context = zmq.Context()
         self.socket = self.context.socket(zmq.ROUTER)
         self.socket.setsockopt(zmq.MAXMSGSIZE, MAX_MESSAGE_BYTES)
@@ -156,8 +157,11 @@ class Server:
                 except zmq.Again:
                     break
                 self._on_frames(frames)
-        self._reap()
-        self.jobs.tick()
+        now = time.monotonic()
+        if now >= self.housekeeping_due:  # leases, uploads, job processes: a few times a second,
+            self.housekeeping_due = now + self.config.poll_ms / 1000  # not on every step's wake-up
+            self._reap()
+            self.jobs.tick()
 
     # --- requests ------------------------------------------------------------------------
 
