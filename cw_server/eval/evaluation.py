@@ -97,6 +97,7 @@ def evaluate_checkpoint(checkpoint: str | os.PathLike, spec: EvaluationSpec, out
     finished = {u: rows for u, rows in units.items() if len(rows) == len(chunks[u][1])}
     done = sum(len(rows) for rows in finished.values())
     wire = spec.wire_indices()
+    selected = spec.pairs()
     envs = [make_env(spec.task, modalities=loaded.model.config.modalities) for _ in range(min(spec.envs, total))]
     try:
         for unit, (seed, pairs) in enumerate(chunks):
@@ -121,7 +122,7 @@ def evaluate_checkpoint(checkpoint: str | os.PathLike, spec: EvaluationSpec, out
         records,
         submission={"kind": "checkpoint", "name": spec.name or loaded.sha256[:12], "checkpoint_sha256": loaded.sha256},
         benchmark=benchmark_block(spec.task, spec.offsets, spec.pairs_per_offset,
-                                  {o: [wire[p.index] for p in spec.pairs() if p.offset == o] for o in spec.offsets}))
+                                  {o: [wire[p.index] for p in selected if p.offset == o] for o in spec.offsets}))
     summary["planner"] = {**CEMConfig(rollout_precision=spec.rollout_precision).to_dict(), "seeds": list(spec.seeds),
                           "envs": spec.envs, "threads": spec.threads}
     summary["provenance"] = provenance(started, time.perf_counter() - clock, checkpoint_sha256=loaded.sha256,
