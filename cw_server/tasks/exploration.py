@@ -35,6 +35,8 @@ from cw_server.sim.shapes import Box, create_box_body
 from cw_server.sim.world import TABLE_TOP_Z, Scene, World
 from cw_server.tasks.base import Task, TaskSpec, hand_down, start_open_handed
 
+RELEASE_GAP = 0.0005  # m: a finger closer to the ball than this still holds it
+
 def _shell(size: tuple[float, float, float], thickness: float, slot: tuple[float, float] | None = None) -> list[Box]:
     """Four walls of outer `size` (x, y, height) on the table; with `slot` (length along x,
     width along y) also a top plate with that opening in its middle."""
@@ -204,9 +206,13 @@ class SortingTask(Task):
         return bool(inside and ball[2] < TABLE_TOP_Z + g.bin_size[2])
 
     def completed(self, world: World) -> bool:
-        """The ball lies in the designated bin, below its rim, and the fingers let go of it."""
-        touching = world.client.getContactPoints(bodyA=world.robot.body, bodyB=self.ball)
-        return self.in_bin(world) and not touching
+        """The ball lies in the designated bin, below its rim, and the fingers let go of it.
+
+        "Let go" is geometric (no finger within `RELEASE_GAP` of the ball), not the solver's
+        contact list: completion must be a function of the state, and a restored world has
+        no contacts until it is stepped."""
+        near = world.client.getClosestPoints(world.robot.body, self.ball, distance=RELEASE_GAP)
+        return self.in_bin(world) and not near
 
 
 # --------------------------------------------------------------------------- registry
