@@ -4,7 +4,8 @@
     and collection speed (control steps/s with no observations);
   * replay: fraction of held-out pairs that replaying the held-out actions from the
     restored initial state solves (the benchmark's determinism; target >= 90 %);
-  * baselines: fraction solved within the budget by zero actions and by uniform random
+  * baselines (`cw_server.eval.baselines`): fraction solved within the budget by zero
+    actions, by holding still with the pair's gripper command, and by uniform random
     actions (the benchmark must not be trivial); no pair may be solved at step 0.
 
     python benchmarks/bench_tasks.py [--tasks all] [--seeds 20] [--baseline-pairs 25] [--workers 2]
@@ -26,6 +27,7 @@ from cw_server import make_env, success
 from cw_server.data.pairs import EXPERT_NOISE, OFFSETS, load_pairs, play_pair
 from cw_server.data.rollout import run_expert_episode
 from cw_server.data.splits import Split, episode_seed
+from cw_server.eval.baselines import BASELINES
 from cw_server.sim.state import SimState
 from cw_server.tasks.registry import TASKS
 
@@ -51,24 +53,24 @@ def _expert(task_id: str, seeds: int) -> dict:
 def _pairs(task_id: str, baseline_pairs: int) -> dict:
     pairs = load_pairs(task_id)
     env = make_env(task_id)
-    dim = env.task.spec.action_dim
     rng = np.random.default_rng(0)
-    replayed, zero, random, at_start, baseline_total = 0, 0, 0, 0, 0
+    replayed, at_start, baseline_total = 0, 0, 0
+    solved = {name: 0 for name in BASELINES}
     try:
         like = env.get_state()
         for pair in pairs:
             at_start += success(SimState.from_vector(pair.initial_state, like=like), pair.goal)
-            solved, _ = play_pair(env, pair, lambda t: pair.actions[min(t, pair.offset - 1)], steps=pair.offset)
-            replayed += solved
+            replayed += play_pair(env, pair, lambda t: pair.actions[min(t, pair.offset - 1)], steps=pair.offset)[0]
         for offset in OFFSETS:
             for pair in pairs.with_offset(offset)[:baseline_pairs]:
                 baseline_total += 1
-                zero += play_pair(env, pair, lambda t: np.zeros(dim))[0]
-                random += play_pair(env, pair, lambda t: rng.uniform(-1, 1, dim))[0]
+                initial = SimState.from_vector(pair.initial_state, like=like)
+                for name, make_policy in BASELINES.items():
+                    solved[name] += play_pair(env, pair, make_policy(pair, initial, rng))[0]
     finally:
         env.close()
-    return {"pairs": len(pairs), "replay_rate": replayed / len(pairs), "zero_rate": zero / baseline_total,
-            "random_rate": random / baseline_total, "baseline_pairs": baseline_total, "solved_at_start": at_start}
+    return {"pairs": len(pairs), "replay_rate": replayed / len(pairs), "baseline_pairs": baseline_total,
+            "solved_at_start": at_start, **{f"{name}_rate": n / baseline_total for name, n in solved.items()}}
 
 
 def _measure(job: tuple[str, int, int]) -> tuple[str, dict]:
@@ -88,14 +90,14 @@ def main() -> None:
     with ProcessPoolExecutor(args.workers) as pool:
         results = dict(pool.map(_measure, jobs))
     print(f"{'task':<28}{'expert':>8}{'len mean':>9}{'min-max':>9}{'steps/s':>9}{'replay':>8}"
-          f"{'zero':>7}{'random':>8}{'at t=0':>7}")
+          + "".join(f"{name:>8}" for name in BASELINES) + f"{'at t=0':>7}")
     for task_id in task_ids:
         r = results[task_id]
         print(f"{task_id:<28}{r['expert_rate']:>8.0%}{r['length_mean']:>9.0f}{r['length_min']:>5}-{r['length_max']:<3}"
-              f"{r['steps_per_s']:>9.0f}{r['replay_rate']:>8.1%}{r['zero_rate']:>7.0%}{r['random_rate']:>8.0%}"
-              f"{r['solved_at_start']:>7}")
+              f"{r['steps_per_s']:>9.0f}{r['replay_rate']:>8.1%}"
+              + "".join(f"{r[name + '_rate']:>8.0%}" for name in BASELINES) + f"{r['solved_at_start']:>7}")
     print(f"(expert over {args.seeds} training seeds per task with noise {EXPERT_NOISE}; replay over all pairs; "
-          f"zero/random over {args.baseline_pairs} pairs per offset; steps/s on one core per worker, "
+          f"baselines over {args.baseline_pairs} pairs per offset; steps/s on one core per worker, "
           f"{args.workers} workers)")
 
 
