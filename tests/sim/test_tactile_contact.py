@@ -35,6 +35,25 @@ def test_tactile_is_zero_with_nothing_touching_and_nonzero_in_the_grasp(tactile_
         np.testing.assert_array_equal(obs[tactile_rgb_key(finger)], background)
 
 
+def test_geometry_inside_the_gel_without_solver_contact_reads_as_untouched(tactile_env):
+    env, client = tactile_env, tactile_env.world.client
+    grasped = env.world.object_pose()
+    _move_plug_away(env)
+    hold(env)  # the fingers close on nothing: the solver reports no pad force
+    assert not env.world.pad_forces.any()
+    client.resetBasePositionAndOrientation(env.task.plug, grasped[:3].tolist(), grasped[3:].tolist())
+    robot = env.world.robot
+    for finger in FINGERS:  # the plug now reaches into both gels, but no solver step has run
+        closest = client.getClosestPoints(robot.body, env.task.plug, 0.0, linkIndexA=robot.fingers[finger].gel)
+        assert min(c[8] for c in closest) < -1e-4, finger
+    obs = env.suite.observe(env.world)
+    background = env.suite._sensors["right"].optics.background
+    for finger in FINGERS:
+        assert not obs[tactile_force_field_key(finger)].any(), finger
+        assert not obs[tactile_depth_key(finger)].any(), finger
+        np.testing.assert_array_equal(obs[tactile_rgb_key(finger)], background)
+
+
 def _normal_sum(env, grip_force: float) -> float:
     env.world.controller.grip_force = grip_force
     obs = hold(env, 3)

@@ -9,6 +9,13 @@ last control step divided by its duration. PyBullet's instantaneous velocities a
 last substep carry solver jitter of several mm/s in a firm grasp (measured: sums of up to
 10 N of spurious shear on a plug carried through free space); the displacement is what a
 real gel integrates.
+
+The solver's pad force is the truth for how hard the pad is pressed: the force field
+distributes it over the taxels the ray cast finds penetrated (`force_field`), and a pad the
+solver applies no force to reads as untouched gel in every modality, even where the ray cast
+finds geometry reaching into it (a pose set without a solver step, a contact resolved to zero
+force). Contacts only on the pad's 1 mm rim outside the 20 x 15 mm sensing area leave the
+field at zero although the solver reports force.
 """
 from __future__ import annotations
 
@@ -20,7 +27,7 @@ from pybullet_utils.bullet_client import BulletClient
 from cw_server.sim.frames import frame_pose, from_frame, rotation_matrix, to_frame
 from cw_server.sim.robot import Panda
 from cw_server.sim.world import World
-from cw_server.sim.tactile.force_field import TaxelKinematics, penalty_force_field
+from cw_server.sim.tactile.force_field import TaxelKinematics, combined_friction, penalty_force_field
 from cw_server.sim.tactile.gel import BoxShape, GelSpec, box_shapes, cast_rays
 from cw_server.sim.tactile.optics import GelOptics
 
@@ -77,6 +84,8 @@ class TactileSensor:
         hits = cast_rays(xs, ys, snapshot.camera_position, snapshot.camera_rotation,
                          snapshot.shapes, self.spec, with_normals, reach=snapshot.push_depth)
         depth = np.clip(snapshot.push_depth - hits.distance, 0.0, self.spec.max_indentation)
+        if snapshot.normal_force <= 0.0:  # geometry reaching into the gel with no solver contact
+            depth = np.zeros_like(depth)  # presses nothing: no indentation, no force
         return depth, hits, xs, ys
 
     def depth(self, snapshot: ContactSnapshot) -> np.ndarray:
@@ -89,7 +98,12 @@ class TactileSensor:
         return self.optics.render(depth)
 
     def force_field(self, snapshot: ContactSnapshot) -> np.ndarray:
-        """(10, 14, 3) float32 TacSL force field [normal, shear_x, shear_y] in newtons."""
+        """(10, 14, 3) float32 TacSL force field [normal, shear_x, shear_y] in newtons; the
+        normal channel distributes the solver's pad force over the penetrated taxels."""
+        return penalty_force_field(self.kinematics(snapshot), snapshot.normal_force, snapshot.camera_rotation)
+
+    def kinematics(self, snapshot: ContactSnapshot) -> TaxelKinematics:
+        """Per taxel: penetration, touched normal, slip velocity and friction coefficient."""
         depth, hits, xs, ys = self._indentation(snapshot, self.spec.taxel_shape, with_normals=True)
         gx, gy = np.meshgrid(xs, ys)
         local = np.stack([gx, gy, np.full_like(gx, self.spec.surface_distance)], axis=-1)
@@ -99,8 +113,15 @@ class TactileSensor:
             mask = hits.shape_index == k
             if mask.any():
                 velocity[mask] = self._slip_velocity(points[mask], box.body, box.link)
-        kinematics = TaxelKinematics(penetration=depth, normal=hits.normal, relative_velocity=velocity)
-        return penalty_force_field(kinematics, snapshot.camera_rotation)
+        return TaxelKinematics(penetration=depth, normal=hits.normal, relative_velocity=velocity,
+                               friction=self._friction(snapshot.shapes, hits.shape_index))
+
+    def _friction(self, shapes: list[BoxShape], shape_index: np.ndarray) -> np.ndarray:
+        """Per taxel, the Coulomb coefficient PyBullet applies between the gel and the shape
+        the taxel's ray hit (0 where it hit none)."""
+        gel = self.client.getDynamicsInfo(self.robot.body, self.links.gel)[1]
+        per_shape = [combined_friction(gel, self.client.getDynamicsInfo(box.body, box.link)[1]) for box in shapes]
+        return np.array(per_shape + [0.0])[shape_index]  # index -1 (no hit) picks the trailing 0
 
     def _slip_velocity(self, points: np.ndarray, body: int, link: int) -> np.ndarray:
         """World-frame velocity of gel points relative to the touched link, averaged over the
