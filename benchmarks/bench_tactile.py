@@ -13,8 +13,9 @@ The truth is PyBullet's solver: the normal force summed over its contact points 
 link (`world.pad_forces`) and, for reference, its friction force on the pad. Printed per
 task and formula: summed normal / solver force (median and range over pad-steps with at
 least 1 N), steps with a field but no solver contact and the reverse, the largest per-taxel
-|shear| / normal and pad |net shear| / (mu F), and left / right normal totals where both pads
-grip (>= 5 N each), beside the solver's own left / right.
+|shear| / normal and pad |net shear| / (mu F), |net shear| / F (to hold against the solver's
+own |friction| / F, printed per task), and left / right normal totals where both pads grip
+(>= 5 N each), beside the solver's own left / right.
 
     python benchmarks/bench_tactile.py [--tasks insertion_usb,disassembly_barbed_spike,...] [--steps 150]
 """
@@ -94,7 +95,7 @@ class Recorder:
 
 
 def _summary(rows: list[dict], name: str) -> dict:
-    ratios, ghost, missed, taxel, net, sides = [], 0, 0, 0.0, 0.0, []
+    ratios, shears, ghost, missed, taxel, net, sides = [], [], 0, 0, 0.0, 0.0, []
     for row in rows:
         for finger in FINGERS:
             solver, field = row[finger, "solver"], row[finger, name]
@@ -105,6 +106,7 @@ def _summary(rows: list[dict], name: str) -> dict:
                     missed += 1
                 else:
                     ratios.append(field["normal"] / solver["normal"])
+                    shears.append(field["net_shear"] / solver["normal"])
             if field["normal"] > 0.0:
                 taxel = max(taxel, field["taxel_ratio"])
                 if solver["normal"] > 0.0 and solver["mu"] > 0.0:
@@ -112,12 +114,17 @@ def _summary(rows: list[dict], name: str) -> dict:
         left, right = row["left", name]["normal"], row["right", name]["normal"]
         if min(row["left", "solver"]["normal"], row["right", "solver"]["normal"]) >= GRIP and right > 0.0:
             sides.append(left / right)
-    return dict(ratios=np.array(ratios), ghost=ghost, missed=missed, taxel=taxel, net=net, sides=np.array(sides))
+    return dict(ratios=np.array(ratios), shears=np.array(shears), ghost=ghost, missed=missed, taxel=taxel, net=net, sides=np.array(sides))
 
 
-def _solver_sides(rows: list[dict]) -> np.ndarray:
-    return np.array([row["left", "solver"]["normal"] / row["right", "solver"]["normal"] for row in rows
-                     if min(row["left", "solver"]["normal"], row["right", "solver"]["normal"]) >= GRIP])
+def _solver_row(rows: list[dict]) -> str:
+    """The truth in the table's columns: the solver's |friction| / F and its own left / right."""
+    touching = [row[f, "solver"] for row in rows for f in FINGERS if row[f, "solver"]["normal"] >= TOUCH]
+    friction = np.array([p["friction"] / p["normal"] for p in touching])
+    limit = max((p["friction"] / (p["mu"] * p["normal"]) for p in touching if p["mu"] > 0.0), default=0.0)
+    sides = np.array([row["left", "solver"]["normal"] / row["right", "solver"]["normal"] for row in rows
+                      if min(row["left", "solver"]["normal"], row["right", "solver"]["normal"]) >= GRIP])
+    return f"{len(touching)} | 1 | - | - | - | {limit:.2f} | {_spread(friction)} | {_spread(sides)}"
 
 
 def _spread(values: np.ndarray) -> str:
@@ -132,9 +139,10 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=150, help="control steps per episode at most")
     args = parser.parse_args()
     print("| task | formula | pad-steps >= 1 N | sum normal / solver: median [min, max] | field, no solver contact "
-          "| solver contact, no field | max taxel shear / normal | max net shear / (mu F) "
-          "| left / right (grasp steps) | solver left / right |")
+          "| solver contact, no field | max taxel shear / normal | max net shear / (mu F) | net shear / F "
+          "| left / right (grasp steps) |")
     print("| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | --- | --- |")
+    notes = []
     for task_id in args.tasks.split(","):
         env = make_env(task_id)
         recorder = Recorder(env)
@@ -143,17 +151,15 @@ def main() -> None:
         finally:
             env.close()
         rows = recorder.rows
-        mus = sorted({round(row[f, "solver"]["mu"], 3) for row in rows for f in FINGERS} - {0.0})
-        friction = [row[f, "solver"]["friction"] / row[f, "solver"]["normal"] for row in rows for f in FINGERS
-                    if row[f, "solver"]["normal"] >= TOUCH]
         for name in ("v1", "v2"):
             s = _summary(rows, name)
             print(f"| {task_id} | {name} | {s['ratios'].size + s['missed']} | {_spread(s['ratios'])} | {s['ghost']} "
-                  f"| {s['missed']} | {s['taxel']:.2f} | {s['net']:.2f} | {_spread(s['sides'])} "
-                  f"| {_spread(_solver_sides(rows))} |")
-        print(f"<!-- {task_id}: {len(rows)} steps, mu (gel x touched link) {mus}, solver |friction| / normal "
-              f"{_spread(np.array(friction))} -->")
-
+                  f"| {s['missed']} | {s['taxel']:.2f} | {s['net']:.2f} | {_spread(s['shears'])} "
+                  f"| {_spread(s['sides'])} |")
+        print(f"| {task_id} | solver | {_solver_row(rows)} |")
+        mus = sorted({round(row[f, "solver"]["mu"], 3) for row in rows for f in FINGERS} - {0.0})
+        notes.append(f"{task_id}: {len(rows)} steps, mu (gel x touched link) {mus}")
+    print("\n" + "; ".join(notes))
 
 if __name__ == "__main__":
     main()

@@ -84,12 +84,13 @@ class TactileSensor:
         hits = cast_rays(xs, ys, snapshot.camera_position, snapshot.camera_rotation,
                          snapshot.shapes, self.spec, with_normals, reach=snapshot.push_depth)
         depth = np.clip(snapshot.push_depth - hits.distance, 0.0, self.spec.max_indentation)
-        if snapshot.normal_force <= 0.0:  # geometry reaching into the gel with no solver contact
-            depth = np.zeros_like(depth)  # presses nothing: no indentation, no force
         return depth, hits, xs, ys
 
     def depth(self, snapshot: ContactSnapshot) -> np.ndarray:
-        """(320, 240) float32 gel indentation in metres; 0 where nothing touches."""
+        """(320, 240) float32 gel indentation in metres; 0 where nothing touches, and all 0
+        when the solver applies no force to the pad (as in the force field)."""
+        if snapshot.normal_force <= 0.0:
+            return np.zeros(self.spec.image_shape, dtype=np.float32)
         depth, _, _, _ = self._indentation(snapshot, self.spec.image_shape, with_normals=False)
         return depth.astype(np.float32)
 
