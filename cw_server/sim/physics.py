@@ -15,12 +15,21 @@ from pybullet_utils.bullet_client import BulletClient
 
 @dataclass(frozen=True)
 class PhysicsConfig:
-    """Integration settings; `control_hz * substeps` is the physics rate."""
+    """Integration settings; `control_hz * substeps` is the physics rate.
+
+    `finger_gear_force` caps the constraint that couples the two fingers (N). It is kept
+    below the 40 N each finger motor pushes with, so the coupling synchronises the fingers
+    in free motion and centres a light object, but a finger whose mate is stopped by a
+    fixed part (a nut on its bolt) still closes onto it: with the v1 cap (100 N) a 1 mm
+    offset of the hand left one pad pushing with both motors' 80 N and the other in the
+    air (benchmarks/RESULTS.md, "Screwing grasp v2").
+    """
 
     control_hz: float = 10.0
     substeps: int = 48
     solver_iterations: int = 50
     gravity: float = -9.81
+    finger_gear_force: float = 15.0
 
     @property
     def control_dt(self) -> float:

@@ -44,7 +44,8 @@ class FingerLinks:
 class Panda:
     """Loads the robot and gives named access to its joints and links."""
 
-    def __init__(self, client: BulletClient, base_position: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
+    def __init__(self, client: BulletClient, gear_force: float,
+                 base_position: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
         self.client = client
         self.body = client.loadURDF(
             str(PANDA_URDF), basePosition=base_position, useFixedBase=True,
@@ -71,20 +72,21 @@ class Panda:
             i for i in range(client.getNumJoints(self.body))
             if client.getJointInfo(self.body, i)[2] != client.JOINT_FIXED
         ]
-        self._couple_fingers()
+        self._couple_fingers(gear_force)
         for link in range(-1, client.getNumJoints(self.body)):
             client.changeDynamics(self.body, link, activationState=client.ACTIVATION_STATE_DISABLE_SLEEPING)
         self.reset_joints(HOME_ARM, FINGER_OPEN)
 
-    def _couple_fingers(self) -> None:
-        """Realise the URDF's <mimic> (ignored by PyBullet) as a gear constraint."""
+    def _couple_fingers(self, max_force: float) -> None:
+        """Realise the URDF's <mimic> (ignored by PyBullet) as a gear constraint of at most
+        `max_force` N (see `PhysicsConfig.finger_gear_force`)."""
         left, right = (self.fingers[side].joint for side in ("left", "right"))
         self.gear = self.client.createConstraint(
             self.body, left, self.body, right, jointType=self.client.JOINT_GEAR,
             jointAxis=[1, 0, 0], parentFramePosition=[0, 0, 0], childFramePosition=[0, 0, 0],
         )
         # erp 0.8 measured: at 0.1 the fingers end up 1-2 mm apart in position under a grasp.
-        self.client.changeConstraint(self.gear, gearRatio=-1, erp=0.8, maxForce=100)
+        self.client.changeConstraint(self.gear, gearRatio=-1, erp=0.8, maxForce=max_force)
 
     def reset_joints(self, arm: np.ndarray, finger_opening: float) -> None:
         """Teleport the joints (zero velocity) and hold them there."""

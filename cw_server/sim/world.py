@@ -73,7 +73,7 @@ class World:
         client.setPhysicsEngineParameter(contactERP=CONTACT_ERP)
         self.table = create_box_body(client, [Box((1.0, 1.2, 0.05), (0.0, 0.0, -0.025))],
                                      (0.45, 0.0, TABLE_TOP_Z), rgba=(0.72, 0.66, 0.56, 1.0), friction=0.6)
-        self.robot = Panda(client)
+        self.robot = Panda(client, gear_force=self.physics.finger_gear_force)
         self.scene = self._build_scene(client)
         self.controller = CartesianController(self.robot)
         self._tracked = self._tracked_frames()

@@ -8,12 +8,15 @@ from cw_server import make_env
 from cw_server.data.experts import screwing as experts
 from cw_server.data.experts.base import NoisyExpert
 from cw_server.data.experts.registry import make_expert
+from cw_server.sim.physics import PhysicsConfig
 from cw_server.tasks.registry import make_task
 from cw_server.tasks.screwing import PART_LINK, THREAD_TOLERANCE
 
 TASKS = ("screwing_bulb", "screwing_nut", "screwing_valve")
 SEED = 0
 REPLAY_STEPS = 4
+TOUCH_FORCE = 0.5  # N of solver normal force for a gel pad to count as touching
+V1_GRIPPER = PhysicsConfig(finger_gear_force=100.0)  # the finger coupling before issue 9
 
 
 @pytest.fixture(scope="module")
@@ -98,6 +101,42 @@ def test_a_released_part_keeps_its_angle(rollouts, task_id):
     assert len(untwisting) > 50
     drift = np.abs(record["angle"][untwisting] - record["angle"][untwisting - 1])
     assert drift.max() < np.deg2rad(0.2)
+
+
+def first_twist_pad_forces(task_id: str, physics: PhysicsConfig) -> np.ndarray:
+    """Solver normal force on each pad after every step of the noisy expert's first twist
+    (the demonstrations' noise: a millimetre of hand jitter per step)."""
+    env = make_env(task_id, seed=SEED, physics=physics)
+    try:
+        env.reset()
+        expert = make_expert(env.task)
+        noisy = NoisyExpert(expert, scale=0.1)
+        noisy.reset(env.world, np.random.default_rng(SEED))
+        forces = []
+        for _ in range(env.task.spec.max_episode_steps):
+            action = noisy.act(env.world)
+            phase = expert.phase
+            if phase > experts.TWIST:
+                break
+            env.step(action)
+            if phase == experts.TWIST:
+                forces.append(env.world.pad_forces.copy())
+        return np.array(forces)
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("task_id", ("screwing_nut", "screwing_bulb"))
+def test_both_pads_hold_the_part_while_it_is_twisted(task_id):
+    """A grasp, not a push: each finger closes onto its flat although the part cannot move
+    sideways; with the v1 coupling (stronger than the finger motors) the same hand jitter
+    left one pad pressing with both motors' force and the other off the part."""
+    forces = first_twist_pad_forces(task_id, PhysicsConfig())
+    assert len(forces) > 30
+    assert np.mean(np.all(forces > TOUCH_FORCE, axis=1)) >= 0.9
+    assert forces.sum(axis=1).min() > 60.0  # both finger motors' 40 N go into the part
+    v1 = first_twist_pad_forces(task_id, V1_GRIPPER)
+    assert np.mean(np.all(v1 > TOUCH_FORCE, axis=1)) < 0.7
 
 
 @pytest.mark.parametrize("task_id", TASKS)
