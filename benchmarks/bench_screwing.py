@@ -10,9 +10,10 @@ Per screwing task and per gripper coupling, over training-split seeds of the noi
 
 v1 is the finger gear constraint capped at 100 N (above the 40 N finger motors: a finger
 whose mate is stopped by the part is held back too), v2 the current `PhysicsConfig`.
-Physics only, no observations.
+Physics only, no observations. The coupling acts in every task, so `--others` also runs
+every other task's noisy expert under both couplings (success rate, mean length).
 
-    python benchmarks/bench_screwing.py [--seeds 5] [--workers 2]
+    PYTHONPATH=. python benchmarks/bench_screwing.py [--seeds 5] [--workers 2] [--others]
 """
 from __future__ import annotations
 
@@ -31,8 +32,10 @@ from cw_server.data.experts.base import NoisyExpert
 from cw_server.data.experts.registry import make_expert
 from cw_server.data.experts.screwing import TWIST
 from cw_server.data.pairs import EXPERT_NOISE
+from cw_server.data.rollout import run_expert_episode
 from cw_server.data.splits import Split, episode_seed
 from cw_server.sim.physics import PhysicsConfig
+from cw_server.tasks.registry import TASKS as ALL_TASKS
 
 TASKS = ("screwing_nut", "screwing_bulb", "screwing_valve")
 CONFIGS = {"v1": PhysicsConfig(finger_gear_force=100.0), "v2": PhysicsConfig()}
@@ -71,20 +74,41 @@ def _measure(job: tuple[str, str, int]) -> dict:
             "success": completed / seeds, "length": float(np.mean(lengths)) if lengths else 0.0}
 
 
+def _expert(job: tuple[str, str, int]) -> dict:
+    task_id, version, seeds = job
+    env = make_env(task_id, physics=CONFIGS[version])
+    try:
+        episodes = [run_expert_episode(env, episode_seed(Split.TRAIN, index), EXPERT_NOISE,
+                                       env.task.spec.max_episode_steps) for index in range(seeds)]
+    finally:
+        env.close()
+    lengths = [e.steps for e in episodes if e.completed]
+    return {"task": task_id, "version": version, "success": len(lengths) / seeds,
+            "length": float(np.mean(lengths)) if lengths else 0.0}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--others", action="store_true", help="also every other task's expert")
     args = parser.parse_args()
     jobs = [(task_id, version, args.seeds) for task_id in TASKS for version in CONFIGS]
+    others = [(task_id, version, args.seeds) for task_id in ALL_TASKS if task_id not in TASKS
+              for version in CONFIGS] if args.others else []
     with ProcessPoolExecutor(args.workers) as pool:
         rows = list(pool.map(_measure, jobs))
+        other_rows = list(pool.map(_expert, others))
     print(f"{args.seeds} training seeds per task, expert noise {EXPERT_NOISE}, touch > {TOUCH_FORCE} N")
     print("| task | gripper | twisting steps | two pads | one pad | mean pad force L / R (N) | expert success | mean length |")
     print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
     for r in rows:
         print(f"| {r['task']} | {r['version']} | {r['twisting_steps']} | {r['two_pad']:.3f} | {r['one_pad']:.3f} "
               f"| {r['force_left']:.1f} / {r['force_right']:.1f} | {r['success']:.2f} | {r['length']:.1f} |")
+    if other_rows:
+        print("\n| task | gripper | expert success | mean length |\n| --- | --- | ---: | ---: |")
+        for r in other_rows:
+            print(f"| {r['task']} | {r['version']} | {r['success']:.2f} | {r['length']:.1f} |")
 
 
 if __name__ == "__main__":
