@@ -47,6 +47,7 @@ class Scene:
     read_task_state: Callable[[], np.ndarray] = field(default=lambda: np.zeros(0))
     write_task_state: Callable[[np.ndarray], None] = field(default=lambda values: None)
     before_step: Callable[[], None] = field(default=lambda: None)  # task physics once per control step
+    before_substep: Callable[[], None] = field(default=lambda: None)  # task physics before each physics step
     object_link: int = -1  # the object is this link of object_body (-1: its base)
 
 
@@ -121,6 +122,7 @@ class World:
         # One call per substep rather than PyBullet's internal substepping: contact forces
         # read afterwards are then those of the last substep, not divided by the substeps.
         for _ in range(self.physics.substeps):
+            self.scene.before_substep()
             self.client.stepSimulation()
         self.pad_forces = self._measure_pad_forces()
 

@@ -1,25 +1,43 @@
 """Disassembly: pull a part out of a fixture that holds it with a friction fit.
 
-Each task is a static socket (fixture) and a free part resting in it, both built from box
-primitives. The fit is a fixed constraint from the part to the socket whose force is
-capped (`changeConstraint(maxForce=F)`): it holds until the pull exceeds about F and then
-lets the part move against F. What differs between the three tasks is the release:
+Each task is a static socket (fixture) and a part resting in it, both built from box
+primitives. The fit is Coulomb friction along the socket's axis: it resists the part's
+axial motion with any force up to a holding force F(lift) that depends on how far the part
+has come out, and never pushes it back. What differs between the three tasks is F(lift),
+a piecewise-linear profile (`FitMechanics.profile`, lift in mm -> N):
 
-* spike barb: a high force (25 N) over a short engagement (3 mm) with a fixed anchor
-  (the barb springs back if the pull stops), then the constraint is removed and the part
-  is free;
-* flat barb: a moderate force (12 N) that persists over a long engagement (15 mm): the
-  anchor ratchets up 1 mm behind the part, so the fit acts as sliding friction;
-* loose lid: a low force (3 N) over 4 mm with a fixed anchor.
+* spike barb: 15 N seated, rising to a 25 N peak at 2 mm as the barb passes the lip, free
+  at 3 mm (a short, high peak, then nothing);
+* flat barb: 12 N sustained over 14 mm, free at 15 mm (long sliding friction);
+* loose lid: 3 N over 3 mm, free at 4 mm (low).
+
+Mechanism. The part is the last link of an invisible fixed-base chain at the socket (no
+collision shapes, 1 g links): prismatic along the socket axis, then across it in x and y,
+then a spherical joint carrying the part. The chain adds no constraint of its own, so the
+part moves and turns as freely as a loose body: sideways it meets only the socket's walls
+and contact friction. The axial joint has a velocity motor with target speed 0 and
+maximum force F(lift), set before every physics substep (`Scene.before_substep`): Bullet's
+solver then applies whatever force up to F stops the axial motion (stiction) and exactly F
+against it when the pull is larger (sliding), at velocity level with no position target,
+so a part let go mid-pull stays where it is. Past the profile's end the fit is released
+for good: a part dropped back into its socket sits loose.
+
+Where it differs from a real fit. At rest the fit's stiction carries the part's weight
+(the seat could too, and Bullet's solver settles on the fit), so a sideways push on the
+seated part meets no seat friction: only the walls stop it, at the clearance. Stiction at
+velocity level has no memory of where the part stuck, so the solver's small residual while
+the fingers squeeze lets a part held in a closed, still hand creep (in 5 s about 1 mm on
+the flat barb, 0.1 mm on the others; benchmarks/RESULTS.md). A stick point that followed
+the part within 20 um (position level) did not remove it and made the fit fight the arm.
+
+v1 used a fixed constraint with `changeConstraint(maxForce=F)`: the cap acts per row
+(25 N up plus 25 N sideways on the spike) and its anchor pulled a part let go mid-pull back
+into its seat (benchmarks/RESULTS.md, "Disassembly fits v2", reproduces it as baseline).
 
 The forces lie between the part's weight (< 1 N) and what the 2 x 40 N friction grasp
 holds (it slipped at 35-45 N when measured here, so the spike keeps a margin). Whether the
-fit is engaged and where its anchor is are task state (`Scene.read_task_state` /
-`write_task_state`), so a restored state resumes mid-release.
-
-The fit is updated once per control step, before the step's physics (`Scene.before_step`):
-it releases at the first step that finds the part past the engagement length, so at the
-expert's pulling speed (about 1 mm per step) the release comes within a step of it.
+fit is engaged and the chain's joint positions and velocities are task state
+(`Scene.read_task_state` / `write_task_state`), so a restored state continues exactly.
 """
 from __future__ import annotations
 
@@ -28,12 +46,14 @@ from dataclasses import dataclass
 import numpy as np
 from pybullet_utils.bullet_client import BulletClient
 
-from cw_server.sim.shapes import Box, create_box_body
+from cw_server.sim.frames import frame_pose
+from cw_server.sim.shapes import Box, compound_shapes, create_box_body
 from cw_server.sim.world import TABLE_TOP_Z, Scene, World
 from cw_server.tasks.base import Task, TaskSpec, hand_down, start_open_handed
 
 CLEARANCE_HEIGHT = 0.02  # m the part must rise above the socket top to count as removed
-FOLLOW_LAG = 0.001  # m the following anchor trails the part (flat barb)
+CHAIN_LINK_MASS = 0.001  # kg of each of the 3 invisible links carrying the part (40-80 g)
+AXIAL, ACROSS_X, ACROSS_Y, PART_LINK = 0, 1, 2, 3  # the fit chain's joints; the part is the last link
 RANDOMISATION = "socket position +-0.05 m"
 SOCKET_RGBA = (0.55, 0.58, 0.62, 1.0)  # part and socket: visually similar, as in the paper
 PART_RGBA = (0.60, 0.63, 0.67, 1.0)
@@ -58,9 +78,23 @@ class FitGeometry:
 
 @dataclass(frozen=True)
 class FitMechanics:
-    release_force: float  # N: the constraint's force cap
-    engagement_length: float  # m of lift over which the fit resists
-    follows_part: bool  # anchor ratchets up behind the part (friction) or stays (spring-back)
+    """The fit's axial holding force as a piecewise-linear profile of the lift."""
+
+    profile: tuple[tuple[float, float], ...]  # (lift m, holding force N), lifts increasing, last force 0
+
+    @property
+    def engagement_length(self) -> float:
+        """Lift (m) past which the fit is released."""
+        return self.profile[-1][0]
+
+    @property
+    def peak_force(self) -> float:
+        return max(force for _, force in self.profile)
+
+    def holding_force(self, lift: float) -> float:
+        """Largest axial force (N) the fit exerts at this lift (pushed deeper: as seated)."""
+        lifts, forces = zip(*self.profile)
+        return float(np.interp(lift, lifts, forces))
 
 
 def _walls(hole_x: float, hole_y: float, outer_x: float, outer_y: float, z0: float, height: float) -> list[Box]:
@@ -118,6 +152,7 @@ class DisassemblyRandomisation:
 
 
 class DisassemblyTask(Task):
+    part_link = PART_LINK  # the part is this link of the body `part`
     def __init__(self, spec: TaskSpec, geometry: FitGeometry, mechanics: FitMechanics,
                  randomisation: DisassemblyRandomisation = DisassemblyRandomisation()) -> None:
         self.spec = spec
@@ -132,63 +167,61 @@ class DisassemblyTask(Task):
         self.client = client
         self.socket = create_box_body(client, list(g.socket_boxes), (nominal[0], nominal[1], TABLE_TOP_Z),
                                       rgba=SOCKET_RGBA, friction=0.5)
-        self.part = create_box_body(client, list(g.part_boxes), (nominal[0], nominal[1], TABLE_TOP_Z + g.seat_height),
-                                    mass=g.part_mass, rgba=PART_RGBA, friction=0.8)
-        self.constraint: int | None = None
-        self.anchor_height = g.seat_height  # part frame above the socket frame where the fit holds it
-        self._engage(g.seat_height)
-        return Scene(object_body=self.part, posed_bodies=[self.part, self.socket],
+        collision, visual = compound_shapes(client, list(g.part_boxes), PART_RGBA)
+        links = PART_LINK + 1
+        # The chain's base sits at the part's rest pose, so the axial joint's position is the lift.
+        self.part = client.createMultiBody(
+            baseMass=0.0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=-1,
+            basePosition=[nominal[0], nominal[1], TABLE_TOP_Z + g.seat_height], baseOrientation=[0, 0, 0, 1],
+            linkMasses=[CHAIN_LINK_MASS] * PART_LINK + [g.part_mass],
+            linkCollisionShapeIndices=[-1] * PART_LINK + [collision],
+            linkVisualShapeIndices=[-1] * PART_LINK + [visual],
+            linkPositions=[[0.0, 0.0, 0.0]] * links, linkOrientations=[[0, 0, 0, 1]] * links,
+            linkInertialFramePositions=[[0.0, 0.0, 0.0]] * links, linkInertialFrameOrientations=[[0, 0, 0, 1]] * links,
+            linkParentIndices=list(range(links)),
+            linkJointTypes=[client.JOINT_PRISMATIC] * PART_LINK + [client.JOINT_SPHERICAL],
+            linkJointAxis=[[0, 0, 1], [1, 0, 0], [0, 1, 0], [0, 0, 1]],
+        )
+        client.changeDynamics(self.part, PART_LINK, lateralFriction=0.8, spinningFriction=0.001, rollingFriction=0.0,
+                              activationState=client.ACTIVATION_STATE_DISABLE_SLEEPING)
+        # PyBullet gives every joint a default velocity motor: off, except the fit's own.
+        for joint in (ACROSS_X, ACROSS_Y):
+            client.setJointMotorControl2(self.part, joint, client.VELOCITY_CONTROL, targetVelocity=0.0, force=0.0)
+        client.setJointMotorControlMultiDof(self.part, PART_LINK, client.POSITION_CONTROL, targetPosition=[0, 0, 0, 1],
+                                            positionGain=0.0, velocityGain=0.0, force=[0.0, 0.0, 0.0])
+        self.engaged = True
+        self._apply_fit()
+        return Scene(object_body=self.part, object_link=PART_LINK, posed_bodies=[self.part, self.socket],
                      read_task_state=self._read_state, write_task_state=self._write_state,
-                     before_step=self._update_fit)
-
-    def _engage(self, anchor_height: float) -> None:
-        client = self.client
-        if self.constraint is None:
-            self.constraint = client.createConstraint(
-                self.part, -1, self.socket, -1, client.JOINT_FIXED, [0, 0, 0],
-                parentFramePosition=[0, 0, 0], childFramePosition=[0, 0, anchor_height])
-        self.anchor_height = float(anchor_height)
-        client.changeConstraint(self.constraint, jointChildPivot=[0, 0, self.anchor_height],
-                                maxForce=self.mechanics.release_force)
-
-    def _release(self) -> None:
-        if self.constraint is not None:
-            self.client.removeConstraint(self.constraint)
-            self.constraint = None
-
-    @property
-    def engaged(self) -> bool:
-        return self.constraint is not None
+                     before_substep=self._apply_fit)
 
     def lift(self) -> float:
-        """Height of the part above its rest pose in the socket (m)."""
-        part_z = self.client.getBasePositionAndOrientation(self.part)[0][2]
-        socket_z = self.client.getBasePositionAndOrientation(self.socket)[0][2]
-        return part_z - socket_z - self.geometry.seat_height
+        """Height (m) of the part above its rest pose in the socket: the axial joint."""
+        return float(self.client.getJointState(self.part, AXIAL)[0])
 
-    def _update_fit(self) -> None:
-        if self.constraint is None:
-            return
+    def _apply_fit(self) -> None:
+        """Before a substep: release the fit once past its engagement, else let the axial
+        motor resist up to the profile's force at this lift."""
         lift = self.lift()
-        if lift > self.mechanics.engagement_length:
-            self._release()
-        elif self.mechanics.follows_part:
-            # Ratchet the anchor up behind the part: the position error stays at the lag,
-            # enough to saturate the capped constraint, so it resists with F all the way.
-            anchor = self.geometry.seat_height + lift - FOLLOW_LAG
-            if anchor > self.anchor_height:
-                self._engage(anchor)
+        if self.engaged and lift > self.mechanics.engagement_length:
+            self.engaged = False
+        force = self.mechanics.holding_force(lift) if self.engaged else 0.0
+        self.client.setJointMotorControl2(self.part, AXIAL, self.client.VELOCITY_CONTROL, targetVelocity=0.0,
+                                          force=force)
 
     def _read_state(self) -> np.ndarray:
-        return np.array([1.0 if self.engaged else 0.0, self.anchor_height])
+        client = self.client
+        slides = client.getJointStates(self.part, [AXIAL, ACROSS_X, ACROSS_Y])
+        turn, spin = client.getJointStateMultiDof(self.part, PART_LINK)[:2]
+        return np.array([1.0 if self.engaged else 0.0, *(s[0] for s in slides), *(s[1] for s in slides), *turn, *spin])
 
     def _write_state(self, values: np.ndarray) -> None:
-        engaged, anchor_height = float(values[0]), float(values[1])
-        if engaged > 0.5:
-            self._engage(anchor_height)
-        else:
-            self._release()
-            self.anchor_height = anchor_height
+        values = [float(v) for v in values]
+        self.engaged = values[0] > 0.5
+        for k, joint in enumerate((AXIAL, ACROSS_X, ACROSS_Y)):
+            self.client.resetJointState(self.part, joint, values[1 + k], values[4 + k])
+        self.client.resetJointStateMultiDof(self.part, PART_LINK, values[7:11], values[11:14])
+        self._apply_fit()
 
     # --- episode ---------------------------------------------------------------------------------
 
@@ -196,7 +229,8 @@ class DisassemblyTask(Task):
         return np.array(self.client.getBasePositionAndOrientation(self.socket)[0])
 
     def part_position(self) -> np.ndarray:
-        return np.array(self.client.getBasePositionAndOrientation(self.part)[0])
+        """Origin of the part's frame (the centre of its lowest face)."""
+        return frame_pose(self.client, self.part, PART_LINK)[:3]
 
     def initialise(self, world: World, rng: np.random.Generator) -> None:
         r, g, client = self.randomisation, self.geometry, world.client
@@ -226,7 +260,7 @@ def _barbed_spike() -> Task:
     # A 6 x 6 mm spike, 18 mm long, with a 9 x 9 x 4 mm barb, in an 11 x 11 mm hole.
     geometry = _barbed_geometry(stem=(0.006, 0.006, 0.018), barb=(0.009, 0.009, 0.004), hole=(0.011, 0.011),
                                 mass=0.04)
-    mechanics = FitMechanics(release_force=25.0, engagement_length=0.003, follows_part=False)
+    mechanics = FitMechanics(profile=((0.0, 15.0), (0.002, 25.0), (0.003, 0.0)))
     return DisassemblyTask(_spec("disassembly_barbed_spike", 150), geometry, mechanics)
 
 
@@ -234,12 +268,12 @@ def _barbed_flat() -> Task:
     # A 24 x 3 mm blade, 22 mm long, with a 26 x 4 x 4 mm barb, in a 27 x 6 mm slot.
     geometry = _barbed_geometry(stem=(0.024, 0.003, 0.022), barb=(0.026, 0.004, 0.004), hole=(0.027, 0.006),
                                 mass=0.05)
-    mechanics = FitMechanics(release_force=12.0, engagement_length=0.015, follows_part=True)
+    mechanics = FitMechanics(profile=((0.0, 12.0), (0.014, 12.0), (0.015, 0.0)))
     return DisassemblyTask(_spec("disassembly_barbed_flat", 200), geometry, mechanics)
 
 
 def _lidded_loose() -> Task:
-    mechanics = FitMechanics(release_force=3.0, engagement_length=0.004, follows_part=False)
+    mechanics = FitMechanics(profile=((0.0, 3.0), (0.003, 3.0), (0.004, 0.0)))
     return DisassemblyTask(_spec("disassembly_lidded_loose", 200), _lid_geometry(), mechanics)
 
 

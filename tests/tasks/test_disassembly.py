@@ -1,63 +1,35 @@
-"""Disassembly: randomised resets, expert completion, distinct release behaviour, restorable fits."""
+"""Disassembly: randomised resets, expert completion, the fits' friction along the socket
+axis (profile, no spring-back, release, sideways), restorable fits."""
 from __future__ import annotations
-
-import dataclasses
 
 import numpy as np
 import pytest
 
 from cw_server import make_env
-from cw_server.data.experts.disassembly import DisassemblyExpert
-from cw_server.data.experts.registry import make_expert
+from cw_server.data import fit_probes
 from cw_server.data.rollout import run_expert_episode
 
 TASKS = ("disassembly_barbed_spike", "disassembly_barbed_flat", "disassembly_lidded_loose")
 SPIKE, FLAT, LID = TASKS
 NOMINAL = np.array([0.5, 0.0])
 PROFILE_PULL = 0.1  # action units (1 mm per step): the same steady pull for every task
-
-
-def upward_pull(env) -> float:
-    """Vertical force (N, up positive) that the fingers' contacts exert on the part, from the
-    contact solver's normal and friction forces."""
-    client, robot, part = env.world.client, env.world.robot, env.task.part
-    force = 0.0
-    for cp in client.getContactPoints(robot.body, part):
-        # getContactPoints(A, B): the normal points from B to A; these are forces on A.
-        force -= -cp[9] * cp[7][2] - cp[10] * cp[11][2] - cp[12] * cp[13][2]
-    return force
+PROFILE_SEED = 5
+# Play across the socket axis (y) per side, from the geometry: barb 9 mm in an 11 mm hole,
+# barb 4 mm in a 6 mm slot, skirt 56 mm in a 60 mm opening.
+CLEARANCE = {SPIKE: 0.001, FLAT: 0.001, LID: 0.002}
 
 
 @pytest.fixture(scope="module")
 def pull_profiles():
-    """Per task: a clean expert pulling at the same 1 mm per step, recorded from the first
-    pull step until the part is 6 mm past the engagement length."""
+    """Per task: the clean expert pulling at 1 mm per step, sampled after every substep
+    from the first pull step until the part is 6 mm past the engagement length."""
     profiles = {}
     for task_id in TASKS:
         env = make_env(task_id, seed=0)
-        env.reset(seed=5)
-        task = env.task
-        base = make_expert(task)
-        expert = DisassemblyExpert(task, dataclasses.replace(base.speeds, pull=PROFILE_PULL))
-        expert.reset(env.world, np.random.default_rng(0))
-        record = {"lift": [], "pull": [], "engaged": [], "states": [], "actions": []}
-        for _ in range(task.spec.max_episode_steps):
-            state = env.get_state()
-            action = expert.act(env.world)
-            env.step(action)
-            if expert.phase in ("pull", "lift"):
-                record["states"].append(state)  # the state this action was taken from
-                record["actions"].append(action)
-                record["lift"].append(task.lift())
-                record["pull"].append(upward_pull(env))
-                record["engaged"].append(task.engaged)
-            if task.lift() > task.mechanics.engagement_length + 0.006:
-                break
-        profiles[task_id] = {k: (v if k == "states" else np.array(v)) for k, v in record.items()}
-        profiles[task_id]["env"] = env
+        profiles[task_id] = (env, fit_probes.record_pull(env, PROFILE_SEED, PROFILE_PULL))
     yield profiles
-    for profile in profiles.values():
-        profile["env"].close()
+    for env, _ in profiles.values():
+        env.close()
 
 
 @pytest.mark.parametrize("task_id", TASKS)
@@ -102,30 +74,72 @@ def test_noisy_expert_removes_the_part(task_id):
         env.close()
 
 
-def _resisted_span(profile) -> float:
-    """Lift range (m) over which the pull exceeded half of its peak."""
-    lift, pull = profile["lift"], profile["pull"]
-    strong = pull > 0.5 * pull.max()
-    return float(lift[strong].max() - lift[strong].min())
+@pytest.mark.parametrize("task_id", TASKS)
+def test_the_pull_along_the_axis_follows_the_documented_profile(pull_profiles, task_id):
+    env, record = pull_profiles[task_id]
+    mechanics = env.task.mechanics
+    # The force it took to move the part through each sixth of the engagement (the fingers'
+    # pull less what accelerated the part) is the fit's force there plus the weight; the
+    # last sixth holds the release ramp, which a 1 mm/step pull samples too coarsely.
+    edges = np.linspace(0.0, mechanics.engagement_length, 7)
+    documented = np.array([max(mechanics.holding_force(lo), mechanics.holding_force(hi))
+                           for lo, hi in zip(edges[:-1], edges[1:])]) + record.weight
+    ratio = fit_probes.profile_peaks(record, edges) / documented
+    assert np.all((ratio[:-1] > 0.85) & (ratio[:-1] < 1.2)), ratio
+    peak = record.holding[record.engaged].max() / (mechanics.peak_force + record.weight)
+    assert 0.9 < peak < 1.2, peak
+    # Released, the part is free: the fingers carry its weight and nothing else (which
+    # also checks the sign convention of the contacts' friction forces).
+    released = record.pull[record.lift > mechanics.engagement_length + 0.001]
+    assert released.size > 50 and abs(released.mean() - record.weight) < 0.2
 
 
 def test_release_behaviour_differs_as_designed(pull_profiles):
-    peak = {task_id: pull_profiles[task_id]["pull"].max() for task_id in TASKS}
-    # Peak pull measured at the fingers: spike > flat > lid, all above the parts' weights
-    # (< 0.8 N) and below what the friction grasp holds.
+    peak = {task_id: pull_profiles[task_id][1].holding.max() for task_id in TASKS}
     assert peak[SPIKE] > 1.5 * peak[FLAT] > 1.5 * 1.5 * peak[LID]
-    assert peak[LID] > 2.0 and peak[SPIKE] < 40.0
-    # The flat barb resists over a long displacement, the spike over a short one.
-    span = {task_id: _resisted_span(pull_profiles[task_id]) for task_id in TASKS}
-    assert span[FLAT] > 0.01 and span[SPIKE] < 0.005 and span[FLAT] > 3 * span[SPIKE]
-    for task_id in TASKS:
-        profile = pull_profiles[task_id]
-        released = ~profile["engaged"]
-        assert released.any() and profile["engaged"].any()
-        # Once released the part is free: the fingers carry little more than its weight.
-        after = profile["pull"][released & (profile["lift"] > profile["lift"][released].min() + 0.002)]
-        weight = profile["env"].task.geometry.part_mass * 9.81
-        assert abs(after.mean()) < weight + 0.5, task_id
+    assert peak[LID] > 3.0 and peak[SPIKE] < 30.0  # above the parts' weights, within the grasp
+    span = {task_id: fit_probes.resisted_span(pull_profiles[task_id][1]) for task_id in TASKS}
+    assert span[FLAT] > 0.013 and span[SPIKE] < 0.003 and span[LID] < 0.004
+
+
+@pytest.mark.parametrize("task_id", TASKS)
+def test_a_part_let_go_mid_pull_stays_where_it_is(pull_profiles, task_id):
+    env, record = pull_profiles[task_id]
+    state = record.state_at(0.6 * env.task.mechanics.engagement_length)
+    moved_back = fit_probes.spring_back(env, state)
+    assert abs(moved_back) < 5e-5, f"moved back {moved_back * 1e3:.3f} mm after letting go"
+    assert env.task.engaged
+
+
+@pytest.mark.parametrize("task_id", TASKS)
+def test_a_released_part_never_returns_into_the_fit(pull_profiles, task_id):
+    env, record = pull_profiles[task_id]
+    length = env.task.mechanics.engagement_length
+    state = record.state_at(length + 0.003)
+    env.reset(options={"state": state})
+    assert not env.task.engaged and env.task.lift() > length
+    # Let go: nothing holds it, so it drops back into its socket and sits there loose.
+    for _ in range(10):
+        env.step(fit_probes.HOLD_OPEN)
+        assert not env.task.engaged
+    assert env.task.lift() < 0.0005
+    env.reset(options={"state": env.get_state()})
+    assert not env.task.engaged
+
+
+@pytest.mark.parametrize("task_id", TASKS)
+def test_sideways_only_the_walls_resist(task_id):
+    env = make_env(task_id, seed=0)
+    try:
+        # Across the axis the fit adds nothing: the seated part slides under a push far below
+        # its holding force (at most the seat's Coulomb friction), until the walls stop it.
+        forces = np.array([0.05, 0.1, 0.2, 0.5, 1.0, 2.0])
+        breakaway = fit_probes.sideways_breakaway(env, PROFILE_SEED, forces)
+        assert breakaway <= fit_probes.seat_friction(env) + 0.1
+        travel = fit_probes.sideways_travel(env, PROFILE_SEED, 5.0)
+        assert 0.5 * CLEARANCE[task_id] < travel < CLEARANCE[task_id] + 5e-5
+    finally:
+        env.close()
 
 
 def _replay(env, state, actions):
@@ -140,25 +154,27 @@ def _replay(env, state, actions):
 
 
 @pytest.mark.parametrize("task_id", TASKS)
-def test_a_restored_mid_release_state_replays_bit_identically(pull_profiles, task_id):
-    profile = pull_profiles[task_id]
-    env, engagement = profile["env"], profile["env"].task.mechanics.engagement_length
-    # The first recorded state in which the part has started to come out but is still held.
-    lifts = np.array([s.object_pose[2] for s in profile["states"]]) - profile["states"][0].object_pose[2]
-    index = int(np.argmax((lifts > 0.001) & (lifts < engagement - 0.001)))
-    assert lifts[index] > 0.001
-    state, actions = profile["states"][index], profile["actions"][index:index + 4]
-    assert state.task_state[0] == 1.0  # engaged
-    first, engaged = _replay(env, state, actions)
-    env.reset(seed=3)  # an unrelated episode in between must not leak into the replay
-    env.step(np.r_[np.zeros(6), 1.0])
-    second, _ = _replay(env, state, actions)
-    np.testing.assert_array_equal(first, second)
-    assert np.abs(np.diff(first, axis=0)).max() > 1e-4, "the replay must actually move"
-    if task_id == FLAT:  # the anchor ratchets up with the part
-        assert env.get_state().task_state[1] > state.task_state[1]
-    if task_id == SPIKE:  # the spike lets go within these steps, and stays released on restore
-        assert engaged[0] and not engaged[-1]
-        released = env.get_state()
-        env.reset(options={"state": released})
-        assert not env.task.engaged
+def test_a_restored_mid_release_state_replays_bit_identically(task_id):
+    env = make_env(task_id, seed=0)
+    try:
+        episode = run_expert_episode(env, PROFILE_SEED, 0.0, env.task.spec.max_episode_steps)
+        length = env.task.mechanics.engagement_length
+        # The first state in which the part has started to come out but is still held.
+        lifts = np.array([state.task_state[1] for state in episode.states])  # the axial joint
+        index = int(np.argmax((lifts > 0.001) & (lifts < length - 0.001)))
+        assert lifts[index] > 0.001
+        state, actions = episode.states[index], episode.actions[index:index + 4]
+        assert state.task_state[0] == 1.0  # engaged
+        first, engaged = _replay(env, state, actions)
+        env.reset(seed=3)  # an unrelated episode in between must not leak into the replay
+        env.step(np.r_[np.zeros(6), 1.0])
+        second, _ = _replay(env, state, actions)
+        np.testing.assert_array_equal(first, second)
+        assert np.abs(np.diff(first, axis=0)).max() > 1e-4, "the replay must actually move"
+        if task_id == SPIKE:  # the spike lets go within these steps, and stays released on restore
+            assert engaged[0] and not engaged[-1]
+            released = env.get_state()
+            env.reset(options={"state": released})
+            assert not env.task.engaged
+    finally:
+        env.close()
