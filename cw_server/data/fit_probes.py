@@ -68,7 +68,6 @@ class PullRecord:
 
     lift: np.ndarray  # m
     pull: np.ndarray  # N along the axis
-    velocity: np.ndarray  # m/s along the axis
     acceleration: np.ndarray  # m/s^2 along the axis, over the substep
     engaged: np.ndarray  # whether the fit still held
     states: list[SimState]  # at the start of each recorded control step
@@ -95,33 +94,31 @@ def record_pull(env: ContactWorldEnv, seed: int, pull_speed: float, beyond: floa
     expert = DisassemblyExpert(task, dataclasses.replace(SPEEDS[task.spec.task_id], pull=pull_speed))
     expert.reset(env.world, np.random.default_rng(seed))
     weight, dt = task.geometry.part_mass * 9.81, env.world.physics.physics_dt
-    lifts, pulls, velocities, accelerations, engaged, states, state_lifts = [], [], [], [], [], [], []
-    substep, previous = [0], [0.0]
+    lifts, pulls, accelerations, engaged, states, state_lifts = [], [], [], [], [], []
+    pulling, substep, previous = False, 0, 0.0
 
     def sample() -> None:
-        v = axial_velocity(env)
-        if substep[0] > 0:  # the first substep of a step starts without contacts
+        nonlocal substep, previous
+        velocity = axial_velocity(env)
+        if pulling and substep > 0:  # the first substep of a step starts without contacts
             lifts.append(task.lift())
             pulls.append(axial_pull(env))
-            velocities.append(v)
-            accelerations.append((v - previous[0]) / dt)
+            accelerations.append((velocity - previous) / dt)
             engaged.append(task.engaged)
-        previous[0] = v
-        substep[0] += 1
+        previous, substep = velocity, substep + 1
 
     with before_each_substep(env, sample):
         for _ in range(task.spec.max_episode_steps):
             state, lift, action = env.get_state(), task.lift(), expert.act(env.world)
-            pulling = expert.phase in ("pull", "lift")
-            substep[0] = 0 if pulling else -10 ** 6
+            pulling, substep = expert.phase in ("pull", "lift"), 0
             env.step(action)
             if pulling:
                 states.append(state)
                 state_lifts.append(lift)
-                sample()
+                sample()  # after the last substep
             if task.lift() > task.mechanics.engagement_length + beyond:
                 break
-    return PullRecord(np.array(lifts), np.array(pulls), np.array(velocities), np.array(accelerations),
+    return PullRecord(np.array(lifts), np.array(pulls), np.array(accelerations),
                       np.array(engaged), states, np.array(state_lifts), weight, task.geometry.part_mass)
 
 

@@ -153,6 +153,7 @@ class DisassemblyRandomisation:
 
 class DisassemblyTask(Task):
     part_link = PART_LINK  # the part is this link of the body `part`
+
     def __init__(self, spec: TaskSpec, geometry: FitGeometry, mechanics: FitMechanics,
                  randomisation: DisassemblyRandomisation = DisassemblyRandomisation()) -> None:
         self.spec = spec
@@ -189,8 +190,7 @@ class DisassemblyTask(Task):
             client.setJointMotorControl2(self.part, joint, client.VELOCITY_CONTROL, targetVelocity=0.0, force=0.0)
         client.setJointMotorControlMultiDof(self.part, PART_LINK, client.POSITION_CONTROL, targetPosition=[0, 0, 0, 1],
                                             positionGain=0.0, velocityGain=0.0, force=[0.0, 0.0, 0.0])
-        self.engaged = True
-        self._apply_fit()
+        self.engaged = True  # the axial motor is set before every substep, from the lift
         return Scene(object_body=self.part, object_link=PART_LINK, posed_bodies=[self.part, self.socket],
                      read_task_state=self._read_state, write_task_state=self._write_state,
                      before_substep=self._apply_fit)
@@ -210,6 +210,8 @@ class DisassemblyTask(Task):
                                           force=force)
 
     def _read_state(self) -> np.ndarray:
+        """[engaged, axial / x / y positions, their velocities, the part's xyzw turn, its
+        angular velocity]: everything the fit's next substep depends on."""
         client = self.client
         slides = client.getJointStates(self.part, [AXIAL, ACROSS_X, ACROSS_Y])
         turn, spin = client.getJointStateMultiDof(self.part, PART_LINK)[:2]
@@ -221,7 +223,6 @@ class DisassemblyTask(Task):
         for k, joint in enumerate((AXIAL, ACROSS_X, ACROSS_Y)):
             self.client.resetJointState(self.part, joint, values[1 + k], values[4 + k])
         self.client.resetJointStateMultiDof(self.part, PART_LINK, values[7:11], values[11:14])
-        self._apply_fit()
 
     # --- episode ---------------------------------------------------------------------------------
 
