@@ -4,6 +4,13 @@ Checkpoint jobs on the server and action-stream runs in a client (`cw play`) bot
 with this one function, so the same episodes always give the same numbers. It is pure
 numpy on plain dicts (the episode records of docs/protocol.md, section 6), which is why it
 lives in the thin client: the server imports it, never the other way round.
+
+Beside the paper's headline success rate it reports the success rate on hard pairs (the
+record's `hard` flag, set by the server: an initial error above twice its tolerance), so
+that skill on pairs that need it is visible; medians beside the means of the errors,
+because a few lost objects dominate a mean; and the initial errors beside the final ones.
+An episode that a simulator fault ended (`sim_fault`) is a failure in every success rate,
+is counted (`sim_faults`), and is left out of the error statistics rather than averaged in.
 """
 from __future__ import annotations
 
@@ -13,7 +20,8 @@ import numpy as np
 
 FORMAT = "contactworld-metrics/1"
 ERROR_FIELDS = ("object_position_m", "object_orientation_deg", "ee_position_m", "ee_orientation_deg")
-RECORD_FIELDS = ("task", "pair", "offset", "budget", "seed", "steps", "success", "final_errors")
+RECORD_FIELDS = ("task", "pair", "offset", "budget", "seed", "steps", "success", "initial_errors", "final_errors",
+                 "hard", "sim_fault")
 
 
 def _mean_std(values: Sequence[float | None]) -> dict[str, float | None]:
@@ -30,15 +38,27 @@ def _check(record: dict) -> None:
         raise ValueError(f"episode record lacks {missing}: {sorted(record)}")
 
 
+def _statistic(function, values: list[float]) -> float | None:
+    return float(function(values)) if values else None
+
+
 def _offset_values(records: list[dict]) -> dict[str, float | None]:
-    """One seed's numbers for one offset: rates and averages over its pairs."""
+    """One seed's numbers for one offset: rates, means and medians over its pairs."""
     solved = [r for r in records if r["success"]]
+    hard = [r for r in records if r["hard"]]
+    steps = [r["steps"] for r in solved]
     values: dict[str, float | None] = {
         "success_rate": len(solved) / len(records),
-        "steps_to_success": float(np.mean([r["steps"] for r in solved])) if solved else None,
+        "hard_success_rate": sum(r["success"] for r in hard) / len(hard) if hard else None,
+        "steps_to_success": _statistic(np.mean, steps),
+        "steps_to_success_median": _statistic(np.median, steps),
     }
+    physical = [r for r in records if r["sim_fault"] is None]
     for key in ERROR_FIELDS:
-        values[key] = float(np.mean([r["final_errors"][key] for r in records]))
+        for prefix, errors in (("", "final_errors"), ("initial_", "initial_errors")):
+            column = [r[errors][key] for r in physical]
+            values[prefix + key] = _statistic(np.mean, column)
+            values[prefix + key + "_median"] = _statistic(np.median, column)
     costs = [r["planning_cost"] for r in records if r.get("planning_cost") is not None]
     values["planning_cost"] = float(np.mean(costs)) if costs else None
     return values
@@ -63,15 +83,18 @@ def summarise_episodes(records: Iterable[dict], *, submission: dict, benchmark: 
     per_offset = {}
     for offset in offsets:
         by_seed = [cells[(s, offset)] for s in seeds if (s, offset) in cells]
-        pairs = len({r["pair"] for r in records if r["offset"] == offset})
-        per_offset[str(offset)] = {"pairs": pairs, **{f: _mean_std([c[f] for c in by_seed]) for f in fields}}
+        here = [r for r in records if r["offset"] == offset]
+        per_offset[str(offset)] = {"pairs": len({r["pair"] for r in here}),
+                                   "hard_pairs": len({r["pair"] for r in here if r["hard"]}),
+                                   "sim_faults": sum(r["sim_fault"] is not None for r in here),
+                                   **{f: _mean_std([c[f] for c in by_seed]) for f in fields}}
     per_seed = []
     for seed in seeds:
         seed_cells = {o: cells[(seed, o)] for o in offsets if (seed, o) in cells}
         rates = [c["success_rate"] for c in seed_cells.values()]
         per_seed.append({"seed": seed, "success_rate": float(np.mean(rates)),
                          "per_offset": {str(o): c for o, c in seed_cells.items()}})
-    overall = {"pairs": sum(v["pairs"] for v in per_offset.values())}
+    overall = {key: sum(v[key] for v in per_offset.values()) for key in ("pairs", "hard_pairs", "sim_faults")}
     for field in fields:
         # per seed: the equal-weight mean over offsets, then mean and std over seeds
         seed_means = []
@@ -92,19 +115,31 @@ def summarise_episodes(records: Iterable[dict], *, submission: dict, benchmark: 
     }
 
 
+TABLE_ERRORS = (("obj pos cm", "object_position_m", 100.0), ("obj rot deg", "object_orientation_deg", 1.0),
+                ("ee pos cm", "ee_position_m", 100.0))
+
+
 def table(summary: dict) -> str:
-    """A plain-text table of a summary: one row per offset plus the average."""
-    rows = [f"{'offset':>7} {'pairs':>6} {'success':>14} {'steps to success':>17} {'obj pos err':>12} "
-            f"{'obj rot err':>12} {'ee pos err':>11}"]
+    """A plain-text table of a summary: one row per offset plus the average. Success is the
+    headline rate (± std over seeds) and the rate on hard pairs (their count in brackets);
+    errors read `initial -> final`, each as mean/median over the pairs."""
+    def pair_of(cell: dict, key: str, scale: float) -> str:
+        mean, median = cell[key]["mean"], cell[key + "_median"]["mean"]
+        return "-" if mean is None else f"{scale * mean:.1f}/{scale * median:.1f}"
 
     def row(name: str, cell: dict) -> str:
-        rate = cell["success_rate"]
-        steps = cell["steps_to_success"]["mean"]
-        return (f"{name:>7} {cell['pairs']:>6} {100 * rate['mean']:>8.1f} ± {100 * rate['std']:>3.1f}% "
-                f"{'-' if steps is None else f'{steps:.1f}':>17} "
-                f"{100 * cell['object_position_m']['mean']:>10.1f}cm {cell['object_orientation_deg']['mean']:>10.1f}° "
-                f"{100 * cell['ee_position_m']['mean']:>9.1f}cm")
+        rate, hard = cell["success_rate"], cell["hard_success_rate"]["mean"]
+        steps, steps_median = cell["steps_to_success"]["mean"], cell["steps_to_success_median"]["mean"]
+        hard_text = f"{'-' if hard is None else f'{100 * hard:.1f}%'} ({cell['hard_pairs']})"
+        steps_text = "-" if steps is None else f"{steps:.1f}/{steps_median:.1f}"
+        errors = "".join(f" {pair_of(cell, 'initial_' + key, scale) + ' -> ' + pair_of(cell, key, scale):>23}"
+                         for _, key, scale in TABLE_ERRORS)
+        return (f"{name:>6} {cell['pairs']:>5} {100 * rate['mean']:>7.1f} ± {100 * rate['std']:>3.1f}% "
+                f"{hard_text:>13} {steps_text:>10}{errors} {cell['sim_faults']:>6}")
 
+    head = (f"{'offset':>6} {'pairs':>5} {'success':>14} {'hard (pairs)':>13} {'steps':>10}"
+            + "".join(f" {label + ' in -> out':>23}" for label, _, _ in TABLE_ERRORS) + f" {'faults':>6}")
+    rows = [head, f"{'':>6} {'':>5} {'':>14} {'':>13} {'mean/med':>10}" + f" {'mean/med -> mean/med':>23}" * 3]
     for offset, cell in summary["per_offset"].items():
         rows.append(row(offset, cell))
     rows.append(row("all", summary["overall"]))

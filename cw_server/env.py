@@ -4,6 +4,11 @@ Reward is the paper's success indicator when a goal is given (`reset(options={"g
 otherwise 0: ContactWorld scores goal-reaching, not shaped returns. `reset` can also start
 from an explicit `SimState` (`options={"state": ...}`), which is how held-out initial-goal
 pairs are replayed.
+
+After every step the simulator is checked for faults (`cw_server.sim.faults`: a body
+faster than a physical bound, deep penetration, non-finite state). A faulted step ends the
+episode as a failure: `info["sim_fault"]` says what happened, `success` is False whatever
+the poses read, reward is 0 and `truncated` is True.
 """
 from __future__ import annotations
 
@@ -15,6 +20,7 @@ from gymnasium import spaces
 
 from cw_client.modalities import MODALITY_SPECS
 from cw_server.sim.controller import validate_action
+from cw_server.sim.faults import detect_fault
 from cw_server.sim.observations import ObservationSuite
 from cw_server.sim.physics import PhysicsConfig
 from cw_server.sim.state import SimState
@@ -42,7 +48,7 @@ class ContactWorldEnv(gymnasium.Env):
                  physics: PhysicsConfig = PhysicsConfig()) -> None:
         self.task = task
         self.suite = ObservationSuite(modalities)
-        self.world = World(task.build_scene, physics)
+        self.world = World(task.build_scene, physics, workspace=task.spec.workspace)
         self.observation_space = _observation_space(self.suite.modalities)
         self.action_space = spaces.Box(-1.0, 1.0, (task.spec.action_dim,), np.float32)
         self._first_seed = seed
@@ -73,8 +79,13 @@ class ContactWorldEnv(gymnasium.Env):
         self.world.step(validated)
         self._t += 1
         info = self._info()
+        fault = detect_fault(self.world.client)
+        if fault is not None:
+            info["sim_fault"] = fault
+            if "success" in info:
+                info["success"] = False
         succeeded = bool(info.get("success", False))
-        truncated = self._t >= self.task.spec.max_episode_steps
+        truncated = self._t >= self.task.spec.max_episode_steps or fault is not None
         return self.suite.observe(self.world), float(succeeded), succeeded, truncated, info
 
     def get_state(self) -> SimState:

@@ -1,13 +1,16 @@
 """`cw-server tasks`: every registered task, with what the benchmark holds for it.
 
 Episode lengths and pair counts come from the shipped benchmark manifest (measured on the
-held-out expert episodes), so the table says what a score is actually computed on.
+held-out expert episodes), and the hard pairs per offset (an initial error above twice the
+success tolerance, `cw_server.tasks.success`) from the shipped pairs, so the table says
+what a score is actually computed on.
 """
 from __future__ import annotations
 
 import argparse
 import json
 
+from cw_server.data.difficulty import task_hard_pairs
 from cw_server.data.pairs import OFFSETS, read_manifest
 from cw_server.tasks.registry import TASKS
 
@@ -29,6 +32,8 @@ def task_rows() -> list[dict]:
             "randomisation": spec.randomisation, "max_episode_steps": spec.max_episode_steps,
             "paper_demos": spec.paper_demos, "episode_length_range": entry.get("episode_length_range"),
             "pairs_per_offset": entry.get("pairs_per_offset"),
+            "hard_pairs_per_offset": task_hard_pairs(task_id) if entry else None,
+            "workspace": {"low": list(spec.workspace.low), "high": list(spec.workspace.high)},
         })
     return rows
 
@@ -38,10 +43,14 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(rows, indent=2))
         return 0
-    header = f"{'task':<28}{'category':<13}{'act':>4}  {'episode steps':<15}{'pairs ' + '/'.join(map(str, OFFSETS)):<22}randomisation"
+    offsets = "/".join(map(str, OFFSETS))
+    header = (f"{'task':<28}{'category':<13}{'act':>4}  {'episode steps':<15}{'pairs ' + offsets:<22}"
+              f"{'hard ' + offsets:<21}randomisation")
     print(header)
     for row in rows:
         lengths = "-" if row["episode_length_range"] is None else "{}-{}".format(*row["episode_length_range"])
-        pairs = "-" if row["pairs_per_offset"] is None else "/".join(str(row["pairs_per_offset"][str(o)]) for o in OFFSETS)
-        print(f"{row['task']:<28}{row['category']:<13}{row['action_dim']:>4}  {lengths:<15}{pairs:<22}{row['randomisation']}")
+        pairs, hard = (("-" if counts is None else "/".join(str(counts[str(o)]) for o in OFFSETS))
+                       for counts in (row["pairs_per_offset"], row["hard_pairs_per_offset"]))
+        print(f"{row['task']:<28}{row['category']:<13}{row['action_dim']:>4}  {lengths:<15}{pairs:<22}{hard:<21}"
+              f"{row['randomisation']}")
     return 0

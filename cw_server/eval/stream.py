@@ -3,7 +3,9 @@
 This is what a server session runs: the same pair restore, goal rendering, success test
 and episode record as a checkpoint job, so an action-stream submission and a planned one
 are scored identically. The episode is over on success or when the budget is spent;
-stepping after that is refused, as is a malformed action (which changes nothing).
+stepping after that is refused, as is a malformed action (which changes nothing). A
+simulator fault (`cw_server.sim.faults`) ends the episode too, as a failure whose record
+says what happened in `sim_fault`.
 """
 from __future__ import annotations
 
@@ -67,10 +69,11 @@ class StreamEpisode:
         record.final_errors = record.errors[-1]
         record.steps += 1
         record.success = bool(terminated)
-        record.truncated = bool(truncated) and not terminated
+        record.sim_fault = info.get("sim_fault")
+        record.truncated = bool(truncated) and not terminated and record.sim_fault is None
         self.done = bool(terminated or truncated) or record.steps >= record.budget
         return {"obs": obs, "t": record.steps, "done": self.done, "success": record.success,
-                "truncated": record.truncated, "errors": record.final_errors}
+                "truncated": record.truncated, "errors": record.final_errors, "sim_fault": record.sim_fault}
 
     def wire_record(self) -> dict | None:
         """The episode record (nil before the first reset)."""

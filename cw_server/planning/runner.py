@@ -5,7 +5,9 @@ planner encode it (`planner.reset`, seeded with the pair's index as its stream),
 the pair's initial state with the pair's goal, then plan and step until success or the
 pair's budget (15/30/45/60 steps for offsets 12/24/36/48). Every step records the
 planner's cost, the pose errors after acting (env info["errors"]), the planning time and
-the action; the record ends with success, steps and the final errors.
+the action; the record ends with success, steps and the final errors. A step on which the
+environment reports a simulator fault (`info["sim_fault"]`) ends the episode as a failure
+and the record keeps what happened in `sim_fault`.
 
 `run_pairs_parallel` runs several environments in lockstep through one `plan_batch` per
 control step (the paper evaluates 100 parallel environments). Each environment's
@@ -39,6 +41,7 @@ class EpisodeRecord:
     success: bool = False
     steps: int = 0
     truncated: bool = False  # the environment's own step limit ended the episode
+    sim_fault: str | None = None  # what was unphysical when a simulator fault ended the episode
     initial_errors: dict[str, float] = field(default_factory=dict)
     final_errors: dict[str, float] = field(default_factory=dict)
     goal_ms: float = 0.0  # planner.reset: encoding the goal
@@ -78,7 +81,8 @@ def _log_step(record: EpisodeRecord, cost: float, ms: float, action: np.ndarray,
     record.steps += 1
     record.final_errors = record.errors[-1]
     record.success = bool(info["success"])
-    record.truncated = bool(truncated) and not terminated
+    record.sim_fault = info.get("sim_fault")
+    record.truncated = bool(truncated) and not terminated and record.sim_fault is None
     return bool(terminated or truncated) or record.steps >= record.budget
 
 

@@ -11,6 +11,7 @@ import numpy as np
 
 from cw_client.errors import InvalidArgument, NotFound
 from cw_client.modalities import ALL_MODALITIES, MODALITY_SPECS, validate_modalities
+from cw_server.data.difficulty import task_hard_pairs
 from cw_server.data.pairs import BUDGETS, OFFSETS, read_manifest
 from cw_server.tasks.registry import TASKS, make_task
 
@@ -83,10 +84,14 @@ class Catalogue:
                           for s in self.specs.values()]}
 
     def task_spec(self, body: dict) -> dict:
+        """The task's action, observation, workspace and offsets (with their hard pairs)."""
         task = self.task(body.get("task"))
         modalities = ALL_MODALITIES if body.get("modalities") is None else check_modalities(body["modalities"])
+        workspace = self.specs[task].workspace
+        hard = task_hard_pairs(task)
         return {"task": task, "action": self.action_spec(task), "observation": observation_spec(tuple(modalities)),
-                "offsets": self.offsets(task)}
+                "workspace": {"low": list(workspace.low), "high": list(workspace.high)},
+                "offsets": [{**entry, "hard_pairs": hard[str(entry["offset"])]} for entry in self.offsets(task)]}
 
     def benchmark_info(self) -> dict:
         return {"version": self.benchmark_version, "offsets": list(OFFSETS),

@@ -7,9 +7,14 @@ clipped to [-1, 1]; a 7th entry, where present, commands the gripper from -1 (op
 control step and leaves the joint motors to track it over the physics substeps.
 
 The target is kept within a leash of the measured pose so that pushing against a jammed
-part cannot wind the target up into an unbounded force.
+part cannot wind the target up into an unbounded force, and its position within the task's
+workspace box (as robosuite and the paper's simulator confine theirs): an action pushing
+past a face moves the target along the face and no further, so a planner cannot walk the
+hand away from the scene.
 """
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 from pybullet_utils.bullet_client import BulletClient
@@ -20,6 +25,24 @@ TRANSLATION_PER_UNIT = 0.01  # m
 ROTATION_PER_UNIT = 0.05  # rad
 POSITION_LEASH = 0.02  # m between target and measured end-effector position
 ROTATION_LEASH = 0.2  # rad between target and measured orientation
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """Axis-aligned box (world frame, m) that the commanded end-effector position stays in."""
+
+    low: tuple[float, float, float]
+    high: tuple[float, float, float]
+
+    def __post_init__(self) -> None:
+        if len(self.low) != 3 or len(self.high) != 3 or not all(a < b for a, b in zip(self.low, self.high)):
+            raise ValueError(f"a workspace needs 3-D low < high corners; got {self.low}, {self.high}")
+
+    def clip(self, position: np.ndarray) -> np.ndarray:
+        return np.clip(position, self.low, self.high)
+
+    def contains(self, position: np.ndarray) -> bool:
+        return bool(np.all(np.asarray(position) >= self.low) and np.all(np.asarray(position) <= self.high))
 
 
 class ActionError(ValueError):
@@ -47,8 +70,9 @@ def gripper_opening(command: float) -> float:
 class CartesianController:
     """Moves a target end-effector pose by each action and drives the arm to it."""
 
-    def __init__(self, robot: Panda, grip_force: float = GRIP_FORCE) -> None:
+    def __init__(self, robot: Panda, workspace: Workspace | None = None, grip_force: float = GRIP_FORCE) -> None:
         self.robot = robot
+        self.workspace = workspace  # None: unconfined (a world without a task)
         self.grip_force = grip_force  # N per finger; a world setting, not part of the state
         self.client: BulletClient = robot.client
         self.target_position, self.target_orientation = robot.ee_pose()
@@ -66,7 +90,8 @@ class CartesianController:
         self._send()
 
     def apply(self, action: np.ndarray) -> None:
-        """Move the target by a validated, clipped action and command the motors."""
+        """Move the target by a validated, clipped action, keep it within the leash and the
+        workspace, and command the motors."""
         position, orientation = self.robot.ee_pose()
         delta_position = action[:3] * TRANSLATION_PER_UNIT
         delta_rotation = self.client.getQuaternionFromEuler((action[3:6] * ROTATION_PER_UNIT).tolist())
@@ -75,6 +100,8 @@ class CartesianController:
             [0, 0, 0], delta_rotation, [0, 0, 0], self.target_orientation.tolist()
         )
         self.target_position = _leash_position(target_position, position)
+        if self.workspace is not None:
+            self.target_position = self.workspace.clip(self.target_position)
         self.target_orientation = _leash_orientation(np.array(target_orientation), orientation)
         if action.shape[0] == 7:
             self.gripper_command = float(action[6])

@@ -49,5 +49,12 @@ class SimState:
             offset += template.size
         return cls(**values)
 
+    @staticmethod
+    def derived_poses(vector: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(object_pose, ee_pose) of a state vector of any task, without a template: they
+        are the last two fields, 7 numbers each."""
+        vector = np.asarray(vector, dtype=np.float64)
+        return vector[-14:-7].copy(), vector[-7:].copy()
+
     def allclose(self, other: "SimState", atol: float = 0.0) -> bool:
         return bool(np.allclose(self.to_vector(), other.to_vector(), rtol=0.0, atol=atol))

@@ -14,7 +14,7 @@ from typing import Callable, Protocol
 import numpy as np
 from pybullet_utils.bullet_client import BulletClient
 
-from cw_server.sim.controller import CartesianController
+from cw_server.sim.controller import CartesianController, Workspace
 from cw_server.sim.frames import frame_pose
 from cw_server.sim.physics import PhysicsConfig, configure, connect
 from cw_server.sim.robot import Panda
@@ -22,6 +22,13 @@ from cw_server.sim.shapes import Box, create_box_body
 from cw_server.sim.state import SimState
 
 TABLE_TOP_Z = 0.0
+# The room under and around the table: a floor a standard table height (0.75 m) below its
+# top and walls 2 m from its centre, so a dropped or flung part comes to rest where a real
+# one would instead of falling forever. No camera sees that far down or out, so every
+# observation is that of a world without them.
+FLOOR_Z = TABLE_TOP_Z - 0.75
+ROOM_HALF_WIDTH = 2.0  # m from the table centre to each wall
+WALL_HEIGHT = 1.0
 CONTACT_ERP = 0.9  # measured: 0.2 (default) lets a 40 N grasp sink 1-2.5 mm into a box
 
 
@@ -46,9 +53,21 @@ def pose_array(position, orientation) -> np.ndarray:
     return np.concatenate([np.asarray(position, dtype=float), np.asarray(orientation, dtype=float)])
 
 
+def room_boxes() -> list[Box]:
+    """Floor (top at the body origin) and four walls, in the room body's frame."""
+    width, thick = 2 * ROOM_HALF_WIDTH, 0.1
+    walls = [Box((thick, width, WALL_HEIGHT), (side * (ROOM_HALF_WIDTH + thick / 2), 0.0, WALL_HEIGHT / 2))
+             for side in (-1, 1)]
+    walls += [Box((width, thick, WALL_HEIGHT), (0.0, side * (ROOM_HALF_WIDTH + thick / 2), WALL_HEIGHT / 2))
+              for side in (-1, 1)]
+    return [Box((width, width, thick), (0.0, 0.0, -thick / 2)), *walls]
+
+
 class World:
-    def __init__(self, build_scene: SceneBuilder, physics: PhysicsConfig = PhysicsConfig()) -> None:
+    def __init__(self, build_scene: SceneBuilder, physics: PhysicsConfig = PhysicsConfig(),
+                 workspace: Workspace | None = None) -> None:
         self.physics = physics
+        self.workspace = workspace  # confines the controller's target (the task's box)
         self.client = connect(physics)
         self._build_scene = build_scene
         self.rebuild()
@@ -61,9 +80,11 @@ class World:
         client.setPhysicsEngineParameter(contactERP=CONTACT_ERP)
         self.table = create_box_body(client, [Box((1.0, 1.2, 0.05), (0.0, 0.0, -0.025))],
                                      (0.45, 0.0, TABLE_TOP_Z), rgba=(0.72, 0.66, 0.56, 1.0), friction=0.6)
+        self.room = create_box_body(client, room_boxes(), (0.45, 0.0, FLOOR_Z), rgba=(0.5, 0.5, 0.5, 1.0),
+                                    friction=0.6)
         self.robot = Panda(client)
         self.scene = self._build_scene(client)
-        self.controller = CartesianController(self.robot)
+        self.controller = CartesianController(self.robot, self.workspace)
         self._tracked = self._tracked_frames()
         self.motion_reference = self.tracked_poses()
         self.pad_forces = np.zeros(len(self.robot.fingers))

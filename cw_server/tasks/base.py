@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 from pybullet_utils.bullet_client import BulletClient
 
+from cw_server.sim.controller import Workspace
 from cw_server.sim.robot import FINGER_OPEN
 from cw_server.sim.world import Scene, World
 
@@ -26,6 +27,10 @@ class TaskSpec:
     max_episode_steps: int
     randomisation: str  # as in the paper's table "task_setup"
     paper_demos: int  # demonstrations in the paper's dataset
+    # Box the commanded end-effector position is clipped to: where the task's expert goes
+    # (expert episodes and held-out pair states) plus 5 cm, never below the table top
+    # (benchmarks/RESULTS.md, "Episode physics").
+    workspace: Workspace
 
 
 class Task(ABC):

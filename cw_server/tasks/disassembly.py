@@ -30,7 +30,7 @@ from pybullet_utils.bullet_client import BulletClient
 
 from cw_server.sim.shapes import Box, create_box_body
 from cw_server.sim.world import TABLE_TOP_Z, Scene, World
-from cw_server.tasks.base import Task, TaskSpec, hand_down, start_open_handed
+from cw_server.tasks.base import Task, TaskSpec, Workspace, hand_down, start_open_handed
 
 CLEARANCE_HEIGHT = 0.02  # m the part must rise above the socket top to count as removed
 FOLLOW_LAG = 0.001  # m the following anchor trails the part (flat barb)
@@ -219,7 +219,8 @@ class DisassemblyTask(Task):
 
 def _spec(task_id: str, max_steps: int) -> TaskSpec:
     return TaskSpec(task_id, "disassembly", action_dim=7, max_episode_steps=max_steps,
-                    randomisation=RANDOMISATION, paper_demos=200)
+                    randomisation=RANDOMISATION, paper_demos=200,
+                    workspace=Workspace((0.40, -0.10, 0.0), (0.61, 0.11, 0.15)))
 
 
 def _barbed_spike() -> Task:

@@ -33,7 +33,7 @@ from pybullet_utils.bullet_client import BulletClient
 
 from cw_server.sim.shapes import Box, create_box_body
 from cw_server.sim.world import TABLE_TOP_Z, Scene, World
-from cw_server.tasks.base import Task, TaskSpec, hand_down, start_open_handed
+from cw_server.tasks.base import Task, TaskSpec, Workspace, hand_down, start_open_handed
 
 def _shell(size: tuple[float, float, float], thickness: float, slot: tuple[float, float] | None = None) -> list[Box]:
     """Four walls of outer `size` (x, y, height) on the table; with `slot` (length along x,
@@ -212,23 +212,27 @@ class SortingTask(Task):
 # --------------------------------------------------------------------------- registry
 
 SORTING_RANDOMISATION = "ball placement +-0.03 m, yaw +-45 deg + lighting"
+SORTING_WORKSPACE = Workspace((0.40, -0.14, 0.0), (0.61, 0.15, 0.20))
 
 
 def _search() -> Task:
     spec = TaskSpec("exploration_search", "exploration", action_dim=7, max_episode_steps=200,
-                    randomisation="object x-position {0, 0.05} m (hidden under a cover)", paper_demos=108)
+                    randomisation="object x-position {0, 0.05} m (hidden under a cover)", paper_demos=108,
+                    workspace=Workspace((0.41, -0.06, 0.0), (0.58, 0.06, 0.16)))
     return SearchTask(spec)
 
 
 def _sorting_normal() -> Task:
     spec = TaskSpec("exploration_sorting_normal", "exploration", action_dim=7, max_episode_steps=200,
-                    randomisation=SORTING_RANDOMISATION + " (normal: intensity 0.75-1.0)", paper_demos=155)
+                    randomisation=SORTING_RANDOMISATION + " (normal: intensity 0.75-1.0)", paper_demos=155,
+                    workspace=SORTING_WORKSPACE)
     return SortingTask(spec, NORMAL_LIGHT)
 
 
 def _sorting_dim() -> Task:
     spec = TaskSpec("exploration_sorting_dim", "exploration", action_dim=7, max_episode_steps=250,
-                    randomisation=SORTING_RANDOMISATION + " (dim: intensity 0.06-0.15)", paper_demos=151)
+                    randomisation=SORTING_RANDOMISATION + " (dim: intensity 0.06-0.15)", paper_demos=151,
+                    workspace=SORTING_WORKSPACE)
     return SortingTask(spec, DIM_LIGHT)
 
 

@@ -16,7 +16,7 @@ from pybullet_utils.bullet_client import BulletClient
 from cw_server.sim.robot import FINGERTIP_BELOW_EE
 from cw_server.sim.shapes import Box, create_box_body
 from cw_server.sim.world import TABLE_TOP_Z, Scene, World
-from cw_server.tasks.base import Task, TaskSpec
+from cw_server.tasks.base import Task, TaskSpec, Workspace
 
 GRIP_CLOSED = 1.0
 FINGERTIP_CLEARANCE = 0.0015  # m between the fingertips and the plug body's lower face
@@ -160,7 +160,8 @@ INSERTION_RANDOMISATION = "plug rotation +-10 deg + socket position +-0.05 m"
 
 def _insertion(task_id: str, paper_demos: int, geometry: InsertionGeometry) -> Task:
     spec = TaskSpec(task_id, "insertion", action_dim=6, max_episode_steps=150,
-                    randomisation=INSERTION_RANDOMISATION, paper_demos=paper_demos)
+                    randomisation=INSERTION_RANDOMISATION, paper_demos=paper_demos,
+                    workspace=Workspace((0.40, -0.09, 0.0), (0.61, 0.10, 0.16)))
     return InsertionTask(spec, geometry)
 
 

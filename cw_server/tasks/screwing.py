@@ -34,7 +34,7 @@ from pybullet_utils.bullet_client import BulletClient
 from cw_server.sim.frames import frame_pose
 from cw_server.sim.shapes import Box, box_about_z, compound_shapes
 from cw_server.sim.world import TABLE_TOP_Z, Scene, World
-from cw_server.tasks.base import Task, TaskSpec, hand_down, start_open_handed
+from cw_server.tasks.base import Task, TaskSpec, Workspace, hand_down, start_open_handed
 
 SLIDER_JOINT, PART_LINK = 0, 1  # joint index = index of the link it moves
 THREAD_TOLERANCE = 0.0003  # m between the slide and pitch * angle / (2 pi) in `thread_error`
@@ -217,7 +217,7 @@ RED = (0.75, 0.12, 0.1, 1.0)
 
 def _nut() -> Task:
     spec = TaskSpec("screwing_nut", "screwing", action_dim=7, max_episode_steps=900, randomisation="none",
-                    paper_demos=101)
+                    paper_demos=101, workspace=Workspace((0.43, -0.06, 0.0), (0.57, 0.06, 0.14)))
     # M16 nut: 24 mm across flats, 13 mm high, 2 mm pitch, starting 30 mm up a bolt that
     # stands on a 60 x 60 x 8 mm plate and shows 6 mm above the nut.
     plate, shaft_bottom, nut_bottom, nut_height = 0.008, 0.008, 0.038, 0.013
@@ -235,7 +235,7 @@ def _nut() -> Task:
 
 def _bulb() -> Task:
     spec = TaskSpec("screwing_bulb", "screwing", action_dim=7, max_episode_steps=1000, randomisation="none",
-                    paper_demos=100)
+                    paper_demos=100, workspace=Workspace((0.44, -0.06, 0.02), (0.57, 0.06, 0.18)))
     # E26 bulb: an octagonal glass 50 mm across flats and 55 mm high on a 30 mm neck above
     # a 26 mm screw base (E26 pitch 3.6 mm) engaged in a 40 x 40 mm lamp socket.
     socket_height, wall = 0.035, 0.006
@@ -260,7 +260,7 @@ def _bulb() -> Task:
 
 def _valve() -> Task:
     spec = TaskSpec("screwing_valve", "screwing", action_dim=7, max_episode_steps=400, randomisation="none",
-                    paper_demos=102)
+                    paper_demos=102, workspace=Workspace((0.44, -0.10, 0.04), (0.60, 0.10, 0.19)))
     # A 160 mm handwheel (hub, four spokes, octagonal rim, a red knob marking the angle) on
     # a 30 x 30 mm pedestal 90 mm high; opened by half a turn counter-clockwise, gripped by
     # a spoke 42 mm from the axis.

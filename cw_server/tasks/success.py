@@ -2,6 +2,11 @@
 
 A rollout succeeds only when both the manipulated object and the end effector are within
 1 cm and 15 degrees of the goal, orientation error being 2 * acos(|q1 . q2|).
+
+A pair is *hard* when it starts far from solved: an initial error above twice its
+tolerance (object or end-effector position above 2 cm, or orientation above 30 degrees).
+Many held-out pairs start within a step or two of success; the success rate on the hard
+ones shows a planner's skill where it is needed. This is the one definition of it.
 """
 from __future__ import annotations
 
@@ -12,6 +17,7 @@ import numpy as np
 
 POSITION_TOLERANCE = 0.01  # m
 ORIENTATION_TOLERANCE_DEG = 15.0
+HARD_FACTOR = 2.0  # a hard pair starts with an error above HARD_FACTOR x its tolerance
 
 
 @dataclass(frozen=True)
@@ -27,9 +33,24 @@ class PoseErrors:
                 and self.object_orientation_deg < ORIENTATION_TOLERANCE_DEG
                 and self.ee_orientation_deg < ORIENTATION_TOLERANCE_DEG)
 
+    @property
+    def hard(self) -> bool:
+        """Whether a pair starting with these errors is hard (module docstring)."""
+        position_limit = HARD_FACTOR * POSITION_TOLERANCE
+        orientation_limit = HARD_FACTOR * ORIENTATION_TOLERANCE_DEG
+        return (self.object_position > position_limit or self.ee_position > position_limit
+                or self.object_orientation_deg > orientation_limit or self.ee_orientation_deg > orientation_limit)
+
     def as_dict(self) -> dict[str, float]:
         return {"object_position_m": self.object_position, "object_orientation_deg": self.object_orientation_deg,
                 "ee_position_m": self.ee_position, "ee_orientation_deg": self.ee_orientation_deg}
+
+    @classmethod
+    def from_dict(cls, values: dict[str, float]) -> "PoseErrors":
+        """Inverse of `as_dict` (episode records carry errors in that form)."""
+        return cls(object_position=float(values["object_position_m"]),
+                   object_orientation_deg=float(values["object_orientation_deg"]),
+                   ee_position=float(values["ee_position_m"]), ee_orientation_deg=float(values["ee_orientation_deg"]))
 
 
 def orientation_error_deg(q1: np.ndarray, q2: np.ndarray) -> float:
