@@ -79,7 +79,7 @@ class ContactWorldEnv(gymnasium.Env):
         self.world.step(validated)
         self._t += 1
         info = self._info()
-        fault = detect_fault(self.world.client)
+        fault = detect_fault(self.world)
         if fault is not None:
             info["sim_fault"] = fault
             if "success" in info:

@@ -6,28 +6,37 @@ nonsense. `detect_fault` is run once per control step, after the world stepped, 
 names what is unphysical; the environment then ends the episode as a failure with
 `info["sim_fault"]`, and the episode record and the metrics count it.
 
-The bounds are far outside anything the benchmark does physically (measured over expert
+The bounds are well outside anything the benchmark does physically (measured over expert
 episodes of every task, benchmarks/RESULTS.md "Episode physics"): the arm moves the hand
-at about 0.1 m/s, a part dropped from the table reaches 3.8 m/s at the floor, and contacts
-penetrate below a millimetre.
+at about 0.1 m/s and parts at most 1 m/s, a part dropped from the table reaches 3.8 m/s
+at the floor, and contacts penetrate below a millimetre. PyBullet caps body speeds at 100
+m/s, so a blow-up reads as tens of m/s, not more.
 """
 from __future__ import annotations
+
+from typing import TYPE_CHECKING
 
 import numpy as np
 from pybullet_utils.bullet_client import BulletClient
 
-LINEAR_SPEED_LIMIT = 10.0  # m/s of any body's base: a free fall from 5 m
+if TYPE_CHECKING:
+    from cw_server.sim.world import World
+
+LINEAR_SPEED_LIMIT = 5.0  # m/s of any body's base, or averaged over a control step by any tracked frame
 ANGULAR_SPEED_LIMIT = 200.0  # rad/s of any body's base
 JOINT_SPEED_LIMIT = 100.0  # rad/s (revolute) or m/s (prismatic) of any joint; the Panda's limit is 2.6 rad/s
 PENETRATION_LIMIT = 0.01  # m: ten times the contact recipe's sub-millimetre penetration
 
 
-def detect_fault(client: BulletClient) -> str | None:
-    """What is unphysical in the current state ("; "-joined), or None when nothing is.
+def detect_fault(world: World) -> str | None:
+    """What is unphysical after the control step `world` just took ("; "-joined), or None.
 
     Checks every body: non-finite base pose, velocity or joint state; base or joint speed
-    above its limit; and every contact point of the last physics substep for penetration
-    deeper than PENETRATION_LIMIT."""
+    above its limit; every contact point of the last physics substep for penetration
+    deeper than PENETRATION_LIMIT; and, because a blow-up can be damped again within the
+    step, how far each tracked frame (gel pads, posed bodies and their links) travelled
+    since the step began."""
+    client = world.client
     faults: list[str] = []
     for body in range(client.getNumBodies()):
         faults += _body_faults(client, body)
@@ -35,6 +44,11 @@ def detect_fault(client: BulletClient) -> str | None:
     if deepest is not None and -deepest[8] > PENETRATION_LIMIT:
         faults.append(f"penetration {1e3 * -deepest[8]:.1f} mm between body {deepest[1]} link {deepest[3]} "
                       f"and body {deepest[2]} link {deepest[4]} (limit {1e3 * PENETRATION_LIMIT:.0f} mm)")
+    travel = np.linalg.norm(world.tracked_poses()[:, :3] - world.motion_reference[:, :3], axis=1)
+    if travel.size and travel.max() > LINEAR_SPEED_LIMIT * world.physics.control_dt:
+        (body, link), distance = world.tracked_frames[int(np.argmax(travel))], float(travel.max())
+        faults.append(f"body {body} link {link} travelled {distance:.2f} m in one control step "
+                      f"(limit {LINEAR_SPEED_LIMIT * world.physics.control_dt:.2f} m)")
     return "; ".join(faults) if faults else None
 
 

@@ -98,6 +98,11 @@ class World:
             frames += [(body, link) for link in range(-1, self.client.getNumJoints(body))]
         return {frame: row for row, frame in enumerate(frames)}
 
+    @property
+    def tracked_frames(self) -> list[tuple[int, int]]:
+        """(body, link) of each row of `motion_reference` and `tracked_poses()`."""
+        return list(self._tracked)
+
     def tracked_poses(self) -> np.ndarray:
         return np.array([frame_pose(self.client, body, link) for body, link in self._tracked])
 
