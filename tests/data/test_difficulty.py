@@ -1,0 +1,57 @@
+"""Hard pairs read from the shipped pairs: the stored initial errors are those a restored
+episode measures, and the counts per offset reach `cw-server tasks` and `task_spec`."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from cw_server import make_env
+from cw_server.cli.main import main as cw_server
+from cw_server.data.difficulty import hard_pairs_per_offset, initial_errors, task_hard_pairs
+from cw_server.data.pairs import OFFSETS, load_pairs
+from cw_server.service.catalogue import Catalogue
+from cw_server.sim.state import SimState
+from cw_server.tasks.success import pose_errors
+
+TASK = "insertion_usb"
+
+
+@pytest.fixture(scope="module")
+def pairs():
+    return load_pairs(TASK)
+
+
+def test_stored_initial_errors_are_what_a_restored_episode_measures(pairs):
+    env = make_env(TASK)
+    try:
+        for offset in OFFSETS:
+            for pair in pairs.with_offset(offset)[:5]:
+                _, info = env.reset(options={"state": SimState.from_vector(pair.initial_state, like=env.get_state()),
+                                             "goal": pair.goal})
+                live = pose_errors(info, pair.goal)
+                assert initial_errors(pair).as_dict() == pytest.approx(live.as_dict(), abs=1e-9)
+                assert initial_errors(pair).hard == live.hard
+    finally:
+        env.close()
+
+
+def test_hard_counts_per_offset(pairs):
+    counts = hard_pairs_per_offset(pairs)
+    assert set(counts) == {str(o) for o in OFFSETS}
+    for offset in OFFSETS:
+        chosen = pairs.with_offset(offset)
+        assert counts[str(offset)] == sum(initial_errors(p).hard for p in chosen) <= len(chosen)
+    # longer offsets start further from the goal
+    assert counts["12"] < counts["48"]
+
+
+def test_cw_server_tasks_and_task_spec_report_the_hard_pairs_and_the_workspace(capsys):
+    expected = task_hard_pairs(TASK)
+    assert cw_server(["tasks", "--json"]) == 0
+    row = next(r for r in json.loads(capsys.readouterr().out) if r["task"] == TASK)
+    assert row["hard_pairs_per_offset"] == expected
+    spec = Catalogue().task_spec({"task": TASK})
+    assert [(o["offset"], o["hard_pairs"]) for o in spec["offsets"]] == [(o, expected[str(o)]) for o in OFFSETS]
+    assert spec["workspace"] == row["workspace"] and len(spec["workspace"]["low"]) == 3
+    assert all(lo < hi for lo, hi in zip(spec["workspace"]["low"], spec["workspace"]["high"]))
