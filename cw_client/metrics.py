@@ -134,12 +134,12 @@ def table(summary: dict) -> str:
         steps_text = "-" if steps is None else f"{steps:.1f}/{steps_median:.1f}"
         errors = "".join(f" {pair_of(cell, 'initial_' + key, scale) + ' -> ' + pair_of(cell, key, scale):>23}"
                          for _, key, scale in TABLE_ERRORS)
-        return (f"{name:>6} {cell['pairs']:>5} {100 * rate['mean']:>7.1f} ± {100 * rate['std']:>3.1f}% "
+        return (f"{name:>7} {cell['pairs']:>5} {100 * rate['mean']:>7.1f} ± {100 * rate['std']:>3.1f}% "
                 f"{hard_text:>13} {steps_text:>10}{errors} {cell['sim_faults']:>6}")
 
-    head = (f"{'offset':>6} {'pairs':>5} {'success':>14} {'hard (pairs)':>13} {'steps':>10}"
+    head = (f"{'offset':>7} {'pairs':>5} {'success':>14} {'hard (pairs)':>13} {'steps':>10}"
             + "".join(f" {label + ' in -> out':>23}" for label, _, _ in TABLE_ERRORS) + f" {'faults':>6}")
-    rows = [head, f"{'':>6} {'':>5} {'':>14} {'':>13} {'mean/med':>10}" + f" {'mean/med -> mean/med':>23}" * 3]
+    rows = [head, f"{'':>7} {'':>5} {'':>14} {'':>13} {'mean/med':>10}" + f" {'mean/med -> mean/med':>23}" * 3]
     for offset, cell in summary["per_offset"].items():
         rows.append(row(offset, cell))
     rows.append(row("all", summary["overall"]))
