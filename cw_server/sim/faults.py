@@ -9,8 +9,7 @@ names what is unphysical; the environment then ends the episode as a failure wit
 The bounds are well outside anything the benchmark does physically (measured over expert
 episodes of every task, benchmarks/RESULTS.md "Episode physics"): the arm moves the hand
 at about 0.1 m/s and parts at most 1 m/s, a part dropped from the table reaches 3.8 m/s
-at the floor, and contacts penetrate below a millimetre. PyBullet caps body speeds at 100
-m/s, so a blow-up reads as tens of m/s, not more.
+at the floor, and contacts penetrate about a millimetre at most.
 """
 from __future__ import annotations
 
