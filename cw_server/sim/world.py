@@ -3,17 +3,21 @@
 The world knows nothing about particular tasks: a `SceneBuilder` (supplied by a task)
 adds the bodies and says which of them move and which one is the manipulated object.
 
-Live and restored runs are the same run. Bullet keeps hidden state between steps, above
-all the persistent contact manifolds (up to four cached points per touching pair with
-their warm-start impulses), which explicit numbers cannot carry: a world rebuilt from a
-state taken mid-contact used to diverge from the live run by millimetres within one step.
-So every control step starts from a canonical state: the world writes its explicit state
-back in place and drops every contact manifold (`_canonicalise`), and restoring a state
-rebuilds the world and writes the same numbers. What a step computes is then a function of
-the `SimState` numbers and the action alone, and a restored state plus the same actions
-reproduces the live trajectory bit for bit, in the same or a fresh process. (Between steps
-the live world keeps the last substep's contacts for inspection; anything a task decides
-from the state must not read them: a restored world has none until it is stepped.)
+Restoring a state rebuilds the world from scratch and writes the state's numbers into it,
+so no contact cache or warm-start data from an earlier rollout can leak in: a restored
+state plus the same actions gives the same trajectory in any process, and the held-out
+pairs are built that way (their goals are reached by construction).
+
+Where a restore differs from the live run it was taken from: Bullet keeps persistent
+contact manifolds between steps (up to four cached points per touching pair, some of them
+a fraction of a millimetre apart, with their warm-start impulses), and explicit numbers
+cannot carry them. A state restored out of contact continues the live run bit for bit; one
+restored mid-contact starts with only the points that penetrate (e.g. 2 of a pad's 4), so
+its first substeps differ and the runs drift apart like two runs of a chaotic system
+(measured in benchmarks/RESULTS.md, "Live runs and restores"). Dropping the manifolds at
+every step would make the two agree exactly, but was measured to cost a grasp its
+unpenetrated support points every 0.1 s: a plug held still then jitters in the grasp and
+shows 15 N of spurious shear instead of 3 N, an artefact worse than the one it removes.
 """
 from __future__ import annotations
 
@@ -39,9 +43,6 @@ FLOOR_Z = TABLE_TOP_Z - 0.75
 ROOM_HALF_WIDTH = 2.0  # m from the table centre to each wall
 WALL_HEIGHT = 1.0
 CONTACT_ERP = 0.9  # measured: 0.2 (default) lets a 40 N grasp sink 1-2.5 mm into a box
-# Bullet's default broadphase filters: (group, mask) of a dynamic collision object, and of
-# a static one (mass 0), which skips other static objects.
-DYNAMIC_FILTER, STATIC_FILTER = (1, -1), (2, -1 ^ 2)
 
 
 @dataclass
@@ -99,16 +100,9 @@ class World:
         self.scene = self._build_scene(client)
         self.controller = CartesianController(self.robot, self.workspace)
         self._tracked = self._tracked_frames()
-        self._collision_filters = [
-            (body, link, STATIC_FILTER if client.getDynamicsInfo(body, link)[0] == 0.0 else DYNAMIC_FILTER)
-            for body in self._bodies() for link in range(-1, client.getNumJoints(body))
-        ]
         self.motion_reference = self.tracked_poses()
         self.pad_forces = np.zeros(len(self.robot.fingers))
         self._restored: SimState | None = None
-
-    def _bodies(self) -> list[int]:
-        return [self.client.getBodyUniqueId(i) for i in range(self.client.getNumBodies())]
 
     def _tracked_frames(self) -> dict[tuple[int, int], int]:
         """(body, link) -> row in `motion_reference` of the frames whose motion over a control
@@ -134,9 +128,7 @@ class World:
         return None if row is None else self.motion_reference[row]
 
     def step(self, action: np.ndarray) -> None:
-        """Start from the canonical form of the current state, apply a validated action and
-        advance one control step."""
-        self._canonicalise(self.get_state())
+        """Apply a validated action and advance one control step."""
         self._restored = None
         self.motion_reference = self.tracked_poses()
         self.scene.before_step()
@@ -202,17 +194,10 @@ class World:
         if state.to_vector().shape != template.to_vector().shape:
             raise ValueError("state does not belong to this task (array sizes differ)")
         self.rebuild()
-        self._canonicalise(state)
+        self._write_state(state)
         self._restored = state
 
-    def _canonicalise(self, state: SimState) -> None:
-        """Write `state` into the existing bodies and drop Bullet's contact caches.
-
-        Re-adding every collision object (a collision-filter reset does exactly that)
-        destroys its overlapping pairs and their contact manifolds, and leaves the objects
-        in one fixed order whatever the world's history; joint and base states, task
-        joints and constraints and the motor targets are written from the numbers. Costs
-        about a tenth of a millisecond per link, against 20 ms for a rebuild."""
+    def _write_state(self, state: SimState) -> None:
         client, robot = self.client, self.robot
         for joint, q, qd in zip(robot.movable_joints, state.robot_positions, state.robot_velocities):
             client.resetJointState(robot.body, joint, float(q), float(qd))
@@ -223,8 +208,6 @@ class World:
         self.controller.set_target(state.target_pose[:3], state.target_pose[3:], float(state.gripper_command[0]))
         self.motion_reference = np.array(state.motion_reference, dtype=float).copy()
         self.pad_forces = np.array(state.pad_forces, dtype=float).copy()
-        for body, link, (group, mask) in self._collision_filters:
-            client.setCollisionFilterGroupMask(body, link, group, mask)
 
     def close(self) -> None:
         if self.client.isConnected():

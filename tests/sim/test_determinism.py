@@ -1,5 +1,4 @@
-"""A restored state plus the same actions gives the same trajectory as the live run it was
-taken from, here and in a fresh process."""
+"""A restored state plus the same actions gives the same trajectory, here and in a fresh process."""
 from __future__ import annotations
 
 import json
@@ -67,21 +66,11 @@ def test_restore_and_replay_is_bit_identical_in_the_same_process():
         env.close()
 
 
-def _live_continuation(env) -> tuple[SimState, np.ndarray, np.ndarray]:
-    """The start state and what the live run does next with ACTIONS, never restored."""
-    state = _start_state(env)
-    states, fields = [], []
-    for action in ACTIONS:
-        obs, *_ = env.step(action)
-        states.append(env.get_state().to_vector())
-        fields.append(obs[MODALITIES[1]])
-    return state, np.array(states), np.array(fields)
-
-
-def test_a_restore_in_a_fresh_process_continues_the_live_run_bit_for_bit(tmp_path):
+def test_restore_and_replay_is_bit_identical_in_a_fresh_process(tmp_path):
     env = make_env("insertion_usb", modalities=MODALITIES, seed=0)
     try:
-        state, live_states, live_fields = _live_continuation(env)
+        state = _start_state(env)
+        here_states, here_fields = _replay(env, state)
     finally:
         env.close()
     out = tmp_path / "replay.json"
@@ -90,8 +79,8 @@ def test_a_restore_in_a_fresh_process_continues_the_live_run_bit_for_bit(tmp_pat
     subprocess.run([sys.executable, "-c", REPLAY], input=json.dumps(payload), capture_output=True,
                    text=True, check=True, timeout=120)
     there = json.loads(out.read_text())
-    np.testing.assert_array_equal(live_states, np.array(there["states"]))
-    np.testing.assert_array_equal(live_fields, np.array(there["fields"], dtype=np.float32))
+    np.testing.assert_array_equal(here_states, np.array(there["states"]))
+    np.testing.assert_array_equal(here_fields, np.array(there["fields"], dtype=np.float32))
 
 
 def test_a_restored_state_reads_back_equal():

@@ -83,6 +83,11 @@ def upright_plug_env():
     env.close()
 
 
+# Net shear that counts as "the gel is being dragged": a quarter of the friction limit of a
+# 40 N grasp (mu 0.8 x 40 N = 32 N; the field's shear never exceeds mu x the pad force).
+SHEAR_SEEN = 8.0  # N
+
+
 def test_pushing_onto_the_socket_top_shears_along_the_push_and_pulling_flips_it(upright_plug_env):
     env, client = upright_plug_env, upright_plug_env.world.client
     plug, geometry = env.world.object_pose(), env.task.geometry
@@ -94,7 +99,7 @@ def test_pushing_onto_the_socket_top_shears_along_the_push_and_pulling_flips_it(
     for _ in range(8):
         obs, *_ = env.step(down)
         along, across = _shear_along_rows(obs, "right")
-        if abs(along) > 20.0:
+        if abs(along) > SHEAR_SEEN:
             push = (along, across, _shear_along_rows(obs, "left"))
             break
     assert push is not None, "no shear while pushing the plug onto the socket top"
@@ -111,7 +116,7 @@ def test_pushing_onto_the_socket_top_shears_along_the_push_and_pulling_flips_it(
     for _ in range(4):
         obs, *_ = env.step(up)
         along_pull, _ = _shear_along_rows(obs, "right")
-        if abs(along_pull) > 20.0:
+        if abs(along_pull) > SHEAR_SEEN:
             pull = along_pull
             break
     assert pull is not None, "no shear while pulling the stuck plug"
