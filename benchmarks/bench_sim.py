@@ -27,7 +27,7 @@ from cw_client.modalities import (
 )
 from cw_server import make_env
 from cw_server.data.experts.insertion import InsertionExpert
-from cw_server.sim.cameras import FRONT_POSE, render, wrist_pose
+from cw_server.sim.cameras import render, wrist_pose
 from cw_server.sim.observations import CAMERA, POINTCLOUD_CAMERA, ObservationSuite
 from cw_server.sim.physics import PhysicsConfig
 
@@ -122,10 +122,11 @@ def _observations(repeats: int) -> list[tuple[str, float, float | None]]:
 
     hand = world.robot.link_pose(world.robot.hand_link)
     wrist = wrist_pose(hand[0], np.array(client.getMatrixFromQuaternion(hand[1])).reshape(3, 3))
+    front = env.suite.front_pose
     baselines = {
-        FRONT: _time(bare(CAMERA, FRONT_POSE, False), repeats),
+        FRONT: _time(bare(CAMERA, front, False), repeats),
         WRIST: _time(bare(CAMERA, wrist, False), repeats),
-        POINTCLOUD: _time(bare(POINTCLOUD_CAMERA, FRONT_POSE, True), repeats),
+        POINTCLOUD: _time(bare(POINTCLOUD_CAMERA, front, True), repeats),
     }
     sets = {
         FRONT: (FRONT,), WRIST: (WRIST,), POINTCLOUD: (POINTCLOUD,),
@@ -137,7 +138,7 @@ def _observations(repeats: int) -> list[tuple[str, float, float | None]]:
     }
     rows = []
     for name, modalities in sets.items():
-        suite = ObservationSuite(modalities)
+        suite = ObservationSuite(modalities, env.task.spec.view)
         rows.append((name, _time(lambda: suite.observe(world), repeats), baselines.get(name)))
     rows.append(("bare renders front+wrist+pointcloud camera", sum(baselines.values()), None))
     env.close()

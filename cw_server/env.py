@@ -41,7 +41,7 @@ class ContactWorldEnv(gymnasium.Env):
     def __init__(self, task: Task, modalities: tuple[str, ...] = (), seed: int | None = None,
                  physics: PhysicsConfig = PhysicsConfig()) -> None:
         self.task = task
-        self.suite = ObservationSuite(modalities)
+        self.suite = ObservationSuite(modalities, task.spec.view)
         self.world = World(task.build_scene, physics)
         self.observation_space = _observation_space(self.suite.modalities)
         self.action_space = spaces.Box(-1.0, 1.0, (task.spec.action_dim,), np.float32)

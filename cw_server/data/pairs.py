@@ -1,16 +1,19 @@
 """The held-out initial-goal pairs every score is measured on: built from seeds, shipped
 as files, checked by content hash.
 
-Per task, held-out expert episodes come from the held-out seed range (`splits`); for each
-goal offset 12/24/36/48 steps, 100 pairs (episode, start) are drawn with a fixed seed
-among all starts whose goal frame `start + offset` lies in the episode, rejecting any pair
-that the success criterion already counts as solved at step 0. Each pair is stored as
-explicit numbers: initial and goal simulator states, goal poses, offset, step budget
-(15/30/45/60) and the held-out actions between them.
+Per task and goal offset 12/24/36/48 steps, 100 pairs from 100 different held-out expert
+episodes (seeds from `splits`): one start per episode, drawn with a documented seed, and
+the goal reached by replaying the held-out actions from that restored start, so replay
+reaches every goal exactly; no pair is solved at step 0 (`pair_builder` says how). Each
+pair is stored as explicit numbers: initial and goal simulator states, goal poses,
+offset, step budget (15/30/45/60) and the held-out actions between them.
 
 The files (`assets/benchmark/<task>.npz`) are named by a content hash computed over the
 arrays (not the zip container), recorded in `assets/benchmark/MANIFEST.json`; the
-benchmark version is derived from all task hashes. Loading verifies the hash, and the
+benchmark version `cw-bench-<BENCHMARK_MAJOR>-<hash>` is derived from all task hashes, the
+major number naming how pairs are drawn (1: up to 100 overlapping windows of about 20
+episodes per offset, goals from the live run; 2: the scheme above). The file layout is the
+same for both, so a major-1 benchmark still loads. Loading verifies the hash, and the
 builder rewrites files only when asked to (`cw-server pairs build --write`).
 """
 from __future__ import annotations
@@ -23,20 +26,15 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from cw_server.data.rollout import ExpertEpisode, run_expert_episode
-from cw_server.data.splits import Split, episode_seed
-from cw_server.env import make_env
 from cw_server.paths import ASSETS_DIR
 from cw_server.sim.state import SimState
-from cw_server.tasks.success import success
 
 OFFSETS = (12, 24, 36, 48)
 BUDGETS = {12: 15, 24: 30, 36: 45, 48: 60}
 PAIRS_PER_OFFSET = 100
-PAIR_DRAW_SEED = 20260512  # documented: the draw of (episode, start) per task and offset
+PAIR_DRAW_SEED = 20260512  # documented: the start of each episode's pair, per offset (`pair_builder.draw_start`)
 EXPERT_NOISE = 0.1
-MIN_EPISODES = 20
-MAX_EPISODES = 80  # stop generating held-out episodes here even if starts are short
+BENCHMARK_MAJOR = 2  # how pairs are drawn; part of the benchmark version
 BENCHMARK_DIR = ASSETS_DIR / "benchmark"
 MANIFEST_PATH = BENCHMARK_DIR / "MANIFEST.json"
 BENCHMARK_FORMAT = "contactworld-pybullet-pairs/1"
@@ -114,68 +112,7 @@ def content_hash(arrays: dict[str, np.ndarray]) -> str:
 
 def benchmark_version(task_hashes: dict[str, str]) -> str:
     digest = hashlib.sha256(json.dumps(task_hashes, sort_keys=True).encode()).hexdigest()
-    return f"cw-bench-1-{digest[:12]}"
-
-
-def heldout_episodes(task_id: str, on_episode: Callable[[ExpertEpisode], None] = lambda e: None) -> list[ExpertEpisode]:
-    """Completed held-out expert episodes: at least MIN_EPISODES, and twice as many starts
-    as the longest offset needs pairs (capped at MAX_EPISODES). `on_episode` sees every
-    candidate, completed or not."""
-    env = make_env(task_id)
-    episodes: list[ExpertEpisode] = []
-    try:
-        index = 0
-        while len(episodes) < MAX_EPISODES:
-            seed = episode_seed(Split.HELDOUT, index)
-            index += 1
-            episode = run_expert_episode(env, seed, EXPERT_NOISE, env.task.spec.max_episode_steps)
-            on_episode(episode)
-            if not episode.completed:
-                continue
-            episodes.append(episode)
-            if len(episodes) >= MIN_EPISODES and _starts(episodes, max(OFFSETS)) >= 2 * PAIRS_PER_OFFSET:
-                break
-    finally:
-        env.close()
-    return episodes
-
-
-def _starts(episodes: list[ExpertEpisode], offset: int) -> int:
-    return sum(max(0, e.steps - offset + 1) for e in episodes)
-
-
-def draw_pairs(task_id: str, episodes: list[ExpertEpisode], action_dim: int) -> TaskPairs:
-    """Draw PAIRS_PER_OFFSET pairs per offset (fewer only if the episodes hold fewer)."""
-    rng = np.random.default_rng(PAIR_DRAW_SEED)
-    rows: list[tuple[int, int, int]] = []  # (offset, episode index, start)
-    for offset in OFFSETS:
-        candidates = [(e, s) for e, episode in enumerate(episodes) for s in range(episode.steps - offset + 1)]
-        order = rng.permutation(len(candidates))
-        chosen = []
-        for k in order:
-            e, s = candidates[k]
-            if not success(episodes[e].states[s], episodes[e].states[s + offset]):
-                chosen.append((offset, e, s))
-            if len(chosen) == PAIRS_PER_OFFSET:
-                break
-        rows += sorted(chosen)
-    horizon = max(OFFSETS)
-    actions = np.full((len(rows), horizon, action_dim), np.nan, dtype=np.float32)
-    for i, (offset, e, s) in enumerate(rows):
-        actions[i, :offset] = np.stack(episodes[e].actions[s : s + offset])
-    goal_states = [episodes[e].states[s + offset] for offset, e, s in rows]
-    arrays = {
-        "offset": np.array([r[0] for r in rows], dtype=np.int64),
-        "budget": np.array([BUDGETS[r[0]] for r in rows], dtype=np.int64),
-        "episode_seed": np.array([episodes[r[1]].seed for r in rows], dtype=np.int64),
-        "start": np.array([r[2] for r in rows], dtype=np.int64),
-        "initial_state": np.stack([episodes[e].states[s].to_vector() for _, e, s in rows]),
-        "goal_state": np.stack([g.to_vector() for g in goal_states]),
-        "goal_object_pose": np.stack([g.object_pose for g in goal_states]),
-        "goal_ee_pose": np.stack([g.ee_pose for g in goal_states]),
-        "actions": actions,
-    }
-    return TaskPairs(task_id, arrays)
+    return f"cw-bench-{BENCHMARK_MAJOR}-{digest[:12]}"
 
 
 def pair_path(task_id: str, directory: Path = BENCHMARK_DIR) -> Path:
@@ -203,23 +140,19 @@ def load_pairs(task_id: str, directory: Path = BENCHMARK_DIR) -> TaskPairs:
     return pairs
 
 
-def manifest_entry(pairs: TaskPairs, episodes: list[ExpertEpisode]) -> dict:
-    lengths = [e.steps for e in episodes]
-    counts = {str(offset): int((pairs.arrays["offset"] == offset).sum()) for offset in OFFSETS}
-    return {"sha256": pairs.sha256, "pairs_per_offset": counts, "heldout_episodes": len(episodes),
-            "heldout_seeds": [e.seed for e in episodes], "episode_length_range": [min(lengths), max(lengths)],
-            "episode_length_mean": float(np.mean(lengths))}
-
-
 def write_benchmark(entries: dict[str, tuple[TaskPairs, dict]], directory: Path = BENCHMARK_DIR) -> dict:
-    """Write pair files and the manifest (merged with tasks already in it)."""
+    """Write pair files and the manifest, merged with the tasks already in it when those
+    were drawn the same way (same major version); an older manifest is replaced whole,
+    so one benchmark version never mixes two ways of drawing pairs."""
     directory.mkdir(parents=True, exist_ok=True)
     manifest_path = directory / MANIFEST_PATH.name
-    manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {"tasks": {}}
+    manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {}
+    if manifest.get("benchmark_major") != BENCHMARK_MAJOR:
+        manifest = {"tasks": {}}
     for task_id, (pairs, entry) in entries.items():
         np.savez_compressed(pair_path(task_id, directory), **pairs.arrays)
         manifest["tasks"][task_id] = entry
-    manifest["format"] = BENCHMARK_FORMAT
+    manifest["format"], manifest["benchmark_major"] = BENCHMARK_FORMAT, BENCHMARK_MAJOR
     manifest["offsets"], manifest["budgets"] = list(OFFSETS), {str(k): v for k, v in BUDGETS.items()}
     manifest["pair_draw_seed"], manifest["expert_noise"] = PAIR_DRAW_SEED, EXPERT_NOISE
     manifest["benchmark_version"] = benchmark_version({t: e["sha256"] for t, e in sorted(manifest["tasks"].items())})

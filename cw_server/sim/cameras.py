@@ -1,7 +1,7 @@
 """Pinhole cameras rendered with PyBullet's TinyRenderer (CPU, headless, deterministic).
 
 A camera is a frozen spec (resolution, field of view, clipping planes) plus a pose: fixed
-in the world for the front view, attached to the hand for the wrist view. OpenGL-based
+in the world for the front view (where the task's view puts it, `sim.view`), attached to the hand for the wrist view. OpenGL-based
 renderers are avoided on purpose: they need a display or EGL and are no faster in
 software (benchmarks/RESULTS.md).
 """
@@ -42,6 +42,9 @@ class CameraImage:
     depth: np.ndarray | None  # (H, W) float32 metres along the optical axis, when asked for
     view: np.ndarray  # 4x4 column-major view matrix as PyBullet returns it
     projection: np.ndarray
+    # (H, W) int32 body id + ((link index + 1) << 24) of each pixel, -1 for none, when asked
+    # for: says which body a pixel (and so a point-cloud point) shows (`sim.framing`).
+    segmentation: np.ndarray | None = None
 
 
 # TinyRenderer's own defaults. It scales only the diffuse term by `lightColor`, so a dim
@@ -51,13 +54,14 @@ AMBIENT, DIFFUSE = 0.6, 0.35
 
 
 def render(client: BulletClient, spec: CameraSpec, pose: CameraPose, with_depth: bool,
-           light_color: tuple[float, float, float] = (1.0, 1.0, 1.0)) -> CameraImage:
-    """Render one frame; depth is linearised only when requested."""
+           light_color: tuple[float, float, float] = (1.0, 1.0, 1.0), with_segmentation: bool = False) -> CameraImage:
+    """Render one frame; depth is linearised and the segmentation mask made only when requested."""
     view = client.computeViewMatrix(pose.eye, pose.target, pose.up)
     projection = spec.projection_matrix(client)
-    _, _, rgba, depth, _ = client.getCameraImage(
+    flags = client.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX if with_segmentation else client.ER_NO_SEGMENTATION_MASK
+    _, _, rgba, depth, segmentation = client.getCameraImage(
         spec.width, spec.height, viewMatrix=view, projectionMatrix=projection,
-        renderer=client.ER_TINY_RENDERER, flags=client.ER_NO_SEGMENTATION_MASK,
+        renderer=client.ER_TINY_RENDERER, flags=flags,
         lightDirection=[0.4, -0.3, 1.0], lightColor=list(light_color), shadow=0,
         lightAmbientCoeff=AMBIENT * float(np.mean(light_color)), lightDiffuseCoeff=DIFFUSE,
     )
@@ -66,11 +70,9 @@ def render(client: BulletClient, spec: CameraSpec, pose: CameraPose, with_depth:
     if with_depth:
         buffer = np.asarray(depth, dtype=np.float32).reshape(spec.height, spec.width)
         linear = spec.linearise_depth(buffer).astype(np.float32)
+    mask = np.asarray(segmentation, dtype=np.int32).reshape(spec.height, spec.width) if with_segmentation else None
     return CameraImage(rgb=np.ascontiguousarray(rgba[..., :3]), depth=linear,
-                       view=np.asarray(view), projection=np.asarray(projection))
-
-
-FRONT_POSE = CameraPose(eye=(0.95, 0.15, 0.16), target=(0.5, 0.0, 0.05), up=(0.0, 0.0, 1.0))
+                       view=np.asarray(view), projection=np.asarray(projection), segmentation=mask)
 
 
 def wrist_pose(hand_position: np.ndarray, hand_rotation: np.ndarray) -> CameraPose:

@@ -12,25 +12,29 @@ from cw_client.modalities import (
     FINGERS, FRONT, POINTCLOUD, WRIST, tactile_depth_key, tactile_force_field_key, tactile_rgb_key,
     validate_modalities,
 )
-from cw_server.sim.cameras import FRONT_POSE, CameraSpec, render, wrist_pose
-from cw_server.sim.pointcloud import Workspace, sample_pointcloud
+from cw_server.sim.cameras import CameraSpec, render, wrist_pose
+from cw_server.sim.pointcloud import sample_pointcloud
 from cw_server.sim.tactile.sensor import TactileSensor
+from cw_server.sim.view import TaskView
 from cw_server.sim.world import World
 
 CAMERA = CameraSpec()
-# The point cloud comes from its own 128 x 128 RGB-D render of the front camera: renderer
-# cost is mostly pixel fill (256 x 256: ~14 ms, 128 x 128: ~4 ms here) and 16k pixels
-# leave several thousand workspace points for farthest-point sampling down to 1024. It
-# never depends on whether `front` is also requested, so datasets stay consistent.
-POINTCLOUD_CAMERA = CameraSpec(width=128, height=128)
+# The point cloud comes from its own 192 x 192 RGB-D render of the front camera: renderer
+# cost is mostly pixel fill (256 x 256: ~14 ms, 128 x 128: ~4 ms here), and 192 x 192 is
+# the smallest square that leaves more than 1024 points in every task's crop when the
+# hand is highest (insertion at reset: ~1400; 128 x 128 leaves ~610, repeated points).
+# It never depends on whether `front` is also requested, so datasets stay consistent.
+POINTCLOUD_CAMERA = CameraSpec(width=192, height=192)
 
 
 class ObservationSuite:
-    """Renders the requested modalities of a world."""
+    """Renders the requested modalities of a world; the front camera and the point-cloud
+    crop follow the task's view."""
 
-    def __init__(self, modalities: tuple[str, ...] | list[str], workspace: Workspace = Workspace()) -> None:
+    def __init__(self, modalities: tuple[str, ...] | list[str], view: TaskView = TaskView()) -> None:
         self.modalities = validate_modalities(tuple(modalities))
-        self.workspace = workspace
+        self.front_pose = view.camera_pose(CAMERA.fov_deg)
+        self.workspace = view.workspace()
         self._sensors: dict[str, TactileSensor] = {}
         self._robot = None
 
@@ -46,9 +50,9 @@ class ObservationSuite:
         obs: dict[str, np.ndarray] = {}
         light = world.scene.light_color
         if FRONT in wanted:
-            obs[FRONT] = render(world.client, CAMERA, FRONT_POSE, with_depth=False, light_color=light).rgb
+            obs[FRONT] = render(world.client, CAMERA, self.front_pose, with_depth=False, light_color=light).rgb
         if POINTCLOUD in wanted:
-            image = render(world.client, POINTCLOUD_CAMERA, FRONT_POSE, with_depth=True, light_color=light)
+            image = render(world.client, POINTCLOUD_CAMERA, self.front_pose, with_depth=True, light_color=light)
             obs[POINTCLOUD] = sample_pointcloud(image, POINTCLOUD_CAMERA, self.workspace)
         if WRIST in wanted:
             position, orientation = world.robot.link_pose(world.robot.hand_link)

@@ -17,10 +17,10 @@ from cw_server.sim.cameras import CameraImage, CameraSpec
 
 @dataclass(frozen=True)
 class Workspace:
-    """Axis-aligned crop box in the world frame (metres); z starts above the table top."""
+    """Axis-aligned crop box in the world frame (metres); a task's view sets it (`sim.view`)."""
 
-    low: tuple[float, float, float] = (0.25, -0.35, 0.003)
-    high: tuple[float, float, float] = (0.85, 0.35, 0.45)
+    low: tuple[float, float, float]
+    high: tuple[float, float, float]
 
     def contains(self, points: np.ndarray) -> np.ndarray:
         return np.all((points >= self.low) & (points <= self.high), axis=1)
@@ -44,26 +44,37 @@ def back_project(image: CameraImage, spec: CameraSpec) -> np.ndarray:
     return world[:3].T
 
 
-def sample_pointcloud(image: CameraImage, spec: CameraSpec, workspace: Workspace) -> np.ndarray:
-    """(1024, 6) float32 XYZRGB: cropped to the workspace and farthest-point sampled.
-
-    Deterministic: the candidate subset uses a fixed stride and FPS starts at index 0. If
-    fewer than 1024 points survive the crop, points are repeated cyclically.
-    """
+def sample_pixels(image: CameraImage, spec: CameraSpec, workspace: Workspace) -> np.ndarray:
+    """Flat pixel indices of the 1024 points: the pixels inside the workspace, a fixed-stride
+    subset of them, farthest-point sampled (start index 0); repeated cyclically if fewer
+    than 1024 survive, empty if none does. Deterministic."""
     xyz = back_project(image, spec)
-    rgb = image.rgb.reshape(-1, 3).astype(np.float64) / 255.0
     keep = workspace.contains(xyz) & (image.depth.ravel() < spec.far * 0.999)
-    xyz, rgb = xyz[keep], rgb[keep]
-    if len(xyz) == 0:
+    pixels = np.flatnonzero(keep)
+    if len(pixels) == 0:
+        return pixels
+    pixels = pixels[::max(1, int(np.ceil(len(pixels) / FPS_CANDIDATES)))]
+    if len(pixels) <= POINTCLOUD_SIZE:
+        return pixels[np.arange(POINTCLOUD_SIZE) % len(pixels)]
+    candidates = np.ascontiguousarray(xyz[pixels])
+    sampled = open3d.geometry.PointCloud(open3d.utility.Vector3dVector(candidates)).farthest_point_down_sample(
+        POINTCLOUD_SIZE, 0)
+    return pixels[_row_positions(candidates, np.asarray(sampled.points))]
+
+
+def _row_positions(rows: np.ndarray, picked: np.ndarray) -> np.ndarray:
+    """Where each row of `picked` (exact copies of rows of `rows`) sits in `rows`."""
+    void = np.dtype((np.void, rows.dtype.itemsize * rows.shape[1]))
+    keys, wanted = rows.view(void).ravel(), np.ascontiguousarray(picked, dtype=rows.dtype).view(void).ravel()
+    order = np.argsort(keys)
+    return order[np.searchsorted(keys[order], wanted)]
+
+
+def sample_pointcloud(image: CameraImage, spec: CameraSpec, workspace: Workspace) -> np.ndarray:
+    """(1024, 6) float32 XYZRGB of the `sample_pixels` points (zeros if the crop is empty)."""
+    pixels = sample_pixels(image, spec, workspace)
+    if len(pixels) == 0:
         return np.zeros((POINTCLOUD_SIZE, 6), dtype=np.float32)
-    stride = max(1, int(np.ceil(len(xyz) / FPS_CANDIDATES)))
-    xyz, rgb = xyz[::stride], rgb[::stride]
-    if len(xyz) > POINTCLOUD_SIZE:
-        cloud = open3d.geometry.PointCloud(open3d.utility.Vector3dVector(xyz))
-        cloud.colors = open3d.utility.Vector3dVector(rgb)
-        sampled = cloud.farthest_point_down_sample(POINTCLOUD_SIZE, 0)
-        xyz, rgb = np.asarray(sampled.points), np.asarray(sampled.colors)
-    else:
-        index = np.arange(POINTCLOUD_SIZE) % len(xyz)
-        xyz, rgb = xyz[index], rgb[index]
+    xyz = back_project(image, spec)[pixels]
+    rgb = image.rgb.reshape(-1, 3)[pixels].astype(np.float64) / 255.0
     return np.concatenate([xyz, rgb], axis=1).astype(np.float32)

@@ -12,6 +12,7 @@ import numpy as np
 from pybullet_utils.bullet_client import BulletClient
 
 from cw_server.sim.robot import FINGER_OPEN
+from cw_server.sim.view import TaskView
 from cw_server.sim.world import Scene, World
 
 GRIP_OPEN = -1.0
@@ -26,6 +27,7 @@ class TaskSpec:
     max_episode_steps: int
     randomisation: str  # as in the paper's table "task_setup"
     paper_demos: int  # demonstrations in the paper's dataset
+    view: TaskView = TaskView()  # front camera framing and point-cloud crop
 
 
 class Task(ABC):

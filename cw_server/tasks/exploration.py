@@ -32,6 +32,7 @@ import numpy as np
 from pybullet_utils.bullet_client import BulletClient
 
 from cw_server.sim.shapes import Box, create_box_body
+from cw_server.sim.view import TaskView
 from cw_server.sim.world import TABLE_TOP_Z, Scene, World
 from cw_server.tasks.base import Task, TaskSpec, hand_down, start_open_handed
 
@@ -212,23 +213,28 @@ class SortingTask(Task):
 # --------------------------------------------------------------------------- registry
 
 SORTING_RANDOMISATION = "ball placement +-0.03 m, yaw +-45 deg + lighting"
+SEARCH_VIEW = TaskView(centre=(0.495, 0.0, 0.06), half_size=(0.1, 0.075, 0.06))  # the 19 cm cover, the block lifted out
+SORTING_VIEW = TaskView(centre=(0.435, -0.005, 0.065), half_size=(0.12, 0.125, 0.065))  # both bins, the ball carried over
 
 
 def _search() -> Task:
     spec = TaskSpec("exploration_search", "exploration", action_dim=7, max_episode_steps=200,
-                    randomisation="object x-position {0, 0.05} m (hidden under a cover)", paper_demos=108)
+                    randomisation="object x-position {0, 0.05} m (hidden under a cover)", paper_demos=108,
+                    view=SEARCH_VIEW)
     return SearchTask(spec)
 
 
 def _sorting_normal() -> Task:
     spec = TaskSpec("exploration_sorting_normal", "exploration", action_dim=7, max_episode_steps=200,
-                    randomisation=SORTING_RANDOMISATION + " (normal: intensity 0.75-1.0)", paper_demos=155)
+                    randomisation=SORTING_RANDOMISATION + " (normal: intensity 0.75-1.0)", paper_demos=155,
+                    view=SORTING_VIEW)
     return SortingTask(spec, NORMAL_LIGHT)
 
 
 def _sorting_dim() -> Task:
     spec = TaskSpec("exploration_sorting_dim", "exploration", action_dim=7, max_episode_steps=250,
-                    randomisation=SORTING_RANDOMISATION + " (dim: intensity 0.06-0.15)", paper_demos=151)
+                    randomisation=SORTING_RANDOMISATION + " (dim: intensity 0.06-0.15)", paper_demos=151,
+                    view=SORTING_VIEW)
     return SortingTask(spec, DIM_LIGHT)
 
 

@@ -33,6 +33,7 @@ from pybullet_utils.bullet_client import BulletClient
 
 from cw_server.sim.frames import frame_pose
 from cw_server.sim.shapes import Box, box_about_z, compound_shapes
+from cw_server.sim.view import TaskView
 from cw_server.sim.world import TABLE_TOP_Z, Scene, World
 from cw_server.tasks.base import Task, TaskSpec, hand_down, start_open_handed
 
@@ -260,7 +261,7 @@ def _bulb() -> Task:
 
 def _valve() -> Task:
     spec = TaskSpec("screwing_valve", "screwing", action_dim=7, max_episode_steps=400, randomisation="none",
-                    paper_demos=102)
+                    paper_demos=102, view=TaskView(centre=(0.5, 0.0, 0.07), half_size=(0.1, 0.1, 0.075)))
     # A 160 mm handwheel (hub, four spokes, octagonal rim, a red knob marking the angle) on
     # a 30 x 30 mm pedestal 90 mm high; opened by half a turn counter-clockwise, gripped by
     # a spoke 42 mm from the axis.

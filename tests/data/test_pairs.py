@@ -1,14 +1,19 @@
-"""The shipped held-out pairs: hashes, protocol invariants, replay, and reproducible generation."""
+"""The held-out pairs: hashes, protocol invariants, exact replay, and reproducible generation."""
 from __future__ import annotations
 
+import json
 import shutil
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from cw_server import make_env, success
-from cw_server.data.pairs import (BUDGETS, OFFSETS, PAIRS_PER_OFFSET, BenchmarkIntegrityError, MANIFEST_PATH,
-                                  load_pairs, pair_path, play_pair, read_manifest)
+from cw_server.data.pair_builder import build_pairs
+from cw_server.data.pairs import (BENCHMARK_MAJOR, BUDGETS, OFFSETS, PAIRS_PER_OFFSET, BenchmarkIntegrityError,
+                                  MANIFEST_PATH, load_pairs, pair_path, play_pair, read_manifest, write_benchmark)
 from cw_server.data.rollout import run_expert_episode
 from cw_server.data.splits import HELDOUT_SEED_BASE
 from cw_server.sim.state import SimState
@@ -30,6 +35,9 @@ def test_pairs_match_their_hash_and_the_protocol(task_id):
         assert (offsets == offset).sum() == PAIRS_PER_OFFSET, offset
     np.testing.assert_array_equal(pairs.arrays["budget"], [BUDGETS[int(o)] for o in offsets])
     assert (pairs.arrays["episode_seed"] >= HELDOUT_SEED_BASE).all(), "pairs come from held-out seeds only"
+    for offset in OFFSETS:
+        seeds = pairs.arrays["episode_seed"][offsets == offset]
+        assert len(np.unique(seeds)) == len(seeds), f"offset {offset}: one pair per held-out episode"
     env = make_env(task_id)
     try:
         like = env.get_state()
@@ -65,7 +73,9 @@ def test_a_changed_pair_file_is_refused(tmp_path):
 
 
 @pytest.mark.parametrize("task_id", SHIPPED)
-def test_the_first_heldout_episode_regenerates_the_shipped_states_bit_for_bit(task_id):
+def test_the_first_heldout_episode_regenerates_the_shipped_starts_and_actions_bit_for_bit(task_id):
+    """Initial states and actions come from the live expert run; goals from replaying
+    them (checked by the replay tests below)."""
     pairs = load_pairs(task_id)
     manifest = read_manifest()["tasks"][task_id]
     seed = manifest["heldout_seeds"][0]
@@ -78,9 +88,98 @@ def test_the_first_heldout_episode_regenerates_the_shipped_states_bit_for_bit(ta
     assert len(rows) > 0
     for row in rows:
         start, offset = pairs.arrays["start"][row], pairs.arrays["offset"][row]
+        assert 0 <= start <= episode.steps - offset
         np.testing.assert_array_equal(pairs.arrays["initial_state"][row], episode.states[start].to_vector())
-        np.testing.assert_array_equal(pairs.arrays["goal_state"][row], episode.states[start + offset].to_vector())
         np.testing.assert_array_equal(pairs.arrays["actions"][row, :offset], np.stack(episode.actions[start:start + offset]))
+
+
+_REPLAY = """
+import json, sys
+from pathlib import Path
+import numpy as np
+from cw_server import make_env
+from cw_server.data.pairs import load_pairs
+from cw_server.sim.state import SimState
+directory, task_id, rows = Path(sys.argv[1]), sys.argv[2], json.loads(sys.argv[3])
+pairs = load_pairs(task_id, directory)
+env = make_env(task_id)
+exact = []
+for row in rows:
+    pair = pairs[row]
+    env.reset(options={"state": SimState.from_vector(pair.initial_state, like=env.get_state())})
+    for action in pair.actions:
+        env.step(action)
+    reached = env.get_state().to_vector()
+    exact.append(bool(np.array_equal(reached, pair.goal_state)))
+print(json.dumps(exact))
+"""
+
+
+def replays_exactly_in_a_fresh_process(directory: Path, task_id: str, rows: list[int]) -> list[bool]:
+    """Per pair row: whether restoring its initial state and executing its actions in a new
+    Python process reaches the stored goal state bit for bit."""
+    result = subprocess.run([sys.executable, "-c", _REPLAY, str(directory), task_id, json.dumps(rows)],
+                            capture_output=True, text=True, check=True, cwd=Path(__file__).parents[2])
+    return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+def test_shipped_pairs_replay_to_their_goal_bit_for_bit_in_a_fresh_process():
+    pairs = load_pairs("insertion_usb")
+    rows = [int(np.flatnonzero(pairs.arrays["offset"] == offset)[k]) for offset in (12, 48) for k in (0, 1)]
+    assert replays_exactly_in_a_fresh_process(MANIFEST_PATH.parent, "insertion_usb", rows) == [True] * len(rows)
+
+
+SMALL_TASK, SMALL_PAIRS = "exploration_search", 3
+
+
+@pytest.fixture(scope="module")
+def small_benchmark(tmp_path_factory):
+    """A 3-pairs-per-offset benchmark of one short task, built in one and in two processes."""
+    dims = {SMALL_TASK: make_env(SMALL_TASK).task.spec.action_dim}
+    serial = build_pairs([SMALL_TASK], dims, workers=1, pairs_per_offset=SMALL_PAIRS)[SMALL_TASK]
+    parallel = build_pairs([SMALL_TASK], dims, workers=2, pairs_per_offset=SMALL_PAIRS)[SMALL_TASK]
+    directory = tmp_path_factory.mktemp("benchmark")
+    shutil.copy(MANIFEST_PATH, directory / MANIFEST_PATH.name)  # an older manifest the write must replace
+    manifest = write_benchmark({SMALL_TASK: (serial.pairs(), serial.manifest_entry())}, directory)
+    return serial, parallel, directory, manifest
+
+
+def test_the_build_does_not_depend_on_the_worker_count(small_benchmark):
+    serial, parallel, _, _ = small_benchmark
+    assert serial.pairs().sha256 == parallel.pairs().sha256
+    assert serial.manifest_entry() == parallel.manifest_entry()
+
+
+def test_built_pairs_take_one_start_per_episode_and_none_solved_at_step_0(small_benchmark):
+    serial, _, directory, manifest = small_benchmark
+    pairs = load_pairs(SMALL_TASK, directory)
+    assert manifest["benchmark_version"].startswith(f"cw-bench-{BENCHMARK_MAJOR}-") and BENCHMARK_MAJOR == 2
+    assert sorted(manifest["tasks"]) == [SMALL_TASK], "a manifest of another major version is replaced whole"
+    env = make_env(SMALL_TASK)
+    try:
+        like = env.get_state()
+        for offset in OFFSETS:
+            chosen = pairs.with_offset(offset)
+            assert len(chosen) == SMALL_PAIRS
+            assert len({p.episode_seed for p in chosen}) == SMALL_PAIRS
+            for pair in chosen:
+                assert not success(SimState.from_vector(pair.initial_state, like=like), pair.goal)
+        first = pairs.with_offset(12)[0]
+        live = run_expert_episode(env, first.episode_seed, manifest["expert_noise"], env.task.spec.max_episode_steps)
+    finally:
+        env.close()
+    np.testing.assert_array_equal(first.initial_state, live.states[first.start].to_vector())
+    np.testing.assert_array_equal(first.actions, np.stack(live.actions[first.start:first.start + 12]))
+    entry = manifest["tasks"][SMALL_TASK]
+    episodes_per_offset = {o: entry["heldout_episodes"] - entry["too_short"][str(o)]
+                           - entry["solved_at_start_rejected"][str(o)] for o in map(str, OFFSETS)}
+    assert min(episodes_per_offset.values()) == SMALL_PAIRS, "the build stops once every offset is full"
+
+
+def test_built_pairs_replay_to_their_goal_bit_for_bit_in_a_fresh_process(small_benchmark):
+    _, _, directory, _ = small_benchmark
+    rows = list(range(len(load_pairs(SMALL_TASK, directory))))
+    assert replays_exactly_in_a_fresh_process(directory, SMALL_TASK, rows) == [True] * len(rows)
 
 
 def test_goal_observations_are_rendered_from_the_goal_state():

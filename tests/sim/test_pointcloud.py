@@ -1,10 +1,11 @@
-"""The point cloud stays in the workspace and moves with the plug."""
+"""The point cloud stays in the task's crop, shows the task and moves with the plug."""
 from __future__ import annotations
 
 import numpy as np
 
 from cw_client.modalities import POINTCLOUD
-from cw_server.sim.pointcloud import Workspace
+from cw_server.sim.framing import pointcloud_counts, task_segments
+from cw_server.sim.observations import POINTCLOUD_CAMERA
 
 
 def _points_near(cloud: np.ndarray, centre: np.ndarray, radius: float = 0.015) -> int:
@@ -14,7 +15,7 @@ def _points_near(cloud: np.ndarray, centre: np.ndarray, radius: float = 0.015) -
 def test_pointcloud_is_inside_the_workspace_with_colours_in_unit_range(pointcloud_env):
     obs, *_ = pointcloud_env.step(np.zeros(6))
     cloud = obs[POINTCLOUD]
-    assert Workspace().contains(cloud[:, :3].astype(np.float64)).all()
+    assert pointcloud_env.task.spec.view.workspace().contains(cloud[:, :3].astype(np.float64)).all()
     assert cloud[:, 3:].min() >= 0.0 and cloud[:, 3:].max() <= 1.0
     assert len(np.unique(cloud[:, :3], axis=0)) > 900, "farthest-point samples are distinct"
 
@@ -31,3 +32,17 @@ def test_pointcloud_follows_the_plug(pointcloud_env):
     assert _points_near(before, before_plug) >= 5
     assert _points_near(after, after_plug) >= 5
     assert _points_near(after, before_plug) < _points_near(before, before_plug)
+
+
+def test_a_tenth_of_the_points_lie_on_the_plug_and_socket_at_reset(pointcloud_env):
+    env = pointcloud_env
+    env.reset(seed=0)
+    world = env.world
+    (plug,), counterpart = task_segments(world)
+    assert plug == env.task.plug and counterpart == {env.task.socket}, "segments name the task's own bodies"
+    counts = pointcloud_counts(world, POINTCLOUD_CAMERA, env.suite.front_pose, env.suite.workspace)
+    assert counts.total == 1024 and counts.distinct == 1024, "the crop holds more than 1024 points"
+    assert counts.object >= 30 and counts.counterpart >= 30
+    assert counts.object + counts.counterpart >= 0.1 * counts.total
+    cloud = env.suite.observe(world)[POINTCLOUD]
+    assert _points_near(cloud, world.object_pose()[:3], radius=0.02) >= 30, "independent check: near the plug's pose"

@@ -9,7 +9,7 @@ from cw_client.modalities import FINGERS, FRONT, WRIST, tactile_force_field_key
 from cw_server import make_env
 from cw_server.data.experts.base import NoisyExpert
 from cw_server.data.experts.registry import make_expert
-from cw_server.sim.cameras import FRONT_POSE, CameraSpec, render
+from cw_server.sim.cameras import CameraSpec, render
 
 SEARCH, NORMAL, DIM = "exploration_search", "exploration_sorting_normal", "exploration_sorting_dim"
 FIELDS = tuple(tactile_force_field_key(f) for f in FINGERS)
@@ -112,7 +112,7 @@ def test_the_hidden_block_is_invisible_to_the_cameras_but_felt_by_the_gel():
 
 def _front_mean(env) -> float:
     """Mean intensity of the front view rendered as observations are, with the task's light."""
-    image = render(env.world.client, CameraSpec(width=128, height=128), FRONT_POSE, with_depth=False,
+    image = render(env.world.client, CameraSpec(width=128, height=128), env.suite.front_pose, with_depth=False,
                    light_color=env.world.scene.light_color)
     return float(image.rgb.mean())
 

@@ -1,0 +1,243 @@
+"""Building the held-out pairs from their seeds, in parallel and deterministically.
+
+One pair per held-out episode per offset. Candidate episode `i` of a task runs the noisy
+expert from held-out seed `episode_seed(HELDOUT, i)` (physics only, no observations).
+For each offset the episode is long enough for, its start is drawn uniformly among the
+valid starts by `default_rng([PAIR_DRAW_SEED, offset, seed])`. The pair's goal is then
+made by restoring the start state into a freshly rebuilt world (`env.reset(options=
+{"state": ...})`, exactly what `play_pair` does) and replaying the stored float32 actions:
+the goal state and poses are what that replay reaches, so replaying any pair from its
+initial state reaches its goal bit for bit, whether or not the live expert run agrees.
+A pair the success criterion counts as solved at step 0 is rejected (that episode gives
+no pair for that offset). Each offset takes the first PAIRS_PER_OFFSET accepted pairs in
+seed order, so every pair of an offset comes from a different episode.
+
+Every candidate episode is a pure function of (task, seed), so the pairs are the same for
+any number of worker processes; workers only change how many candidates run at once.
+"""
+from __future__ import annotations
+
+import multiprocessing
+import os
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from cw_server.data.pairs import (BUDGETS, EXPERT_NOISE, OFFSETS, PAIR_DRAW_SEED, PAIRS_PER_OFFSET, TaskPairs)
+from cw_server.data.rollout import run_expert_episode
+from cw_server.data.splits import Split, episode_seed
+from cw_server.env import ContactWorldEnv, make_env
+from cw_server.sim.state import SimState
+from cw_server.tasks.success import success
+
+MAX_CANDIDATE_EPISODES = 400  # per task: beyond this the build stops with an error
+
+
+class PairBuildError(RuntimeError):
+    """The held-out seed range tried did not yield enough pairs for some offset."""
+
+
+@dataclass(frozen=True)
+class PairCandidate:
+    """The pair one episode offers for one offset (replayed from its restored start)."""
+
+    start: int
+    initial_state: np.ndarray
+    goal_state: np.ndarray
+    goal_object_pose: np.ndarray
+    goal_ee_pose: np.ndarray
+    actions: np.ndarray  # (offset, action_dim) float32
+    solved_at_start: bool
+
+
+@dataclass(frozen=True)
+class CandidateEpisode:
+    index: int
+    seed: int
+    completed: bool
+    steps: int
+    pairs: dict[int, PairCandidate]  # offsets the episode is long enough for (completed episodes only)
+
+
+def draw_start(seed: int, offset: int, steps: int) -> int:
+    """The documented draw: uniform among the episode's starts whose goal lies in it."""
+    return int(np.random.default_rng([PAIR_DRAW_SEED, offset, seed]).integers(0, steps - offset + 1))
+
+
+def replay(env: ContactWorldEnv, initial: SimState, actions: np.ndarray) -> SimState:
+    """The state reached by restoring `initial` (rebuilding the world) and executing `actions`."""
+    env.reset(options={"state": initial})
+    for action in actions:
+        env.step(action)
+    return env.get_state()
+
+
+_ENVS: dict[str, ContactWorldEnv] = {}  # one physics-only environment per task and process
+
+
+def _env(task_id: str) -> ContactWorldEnv:
+    if task_id not in _ENVS:
+        _ENVS[task_id] = make_env(task_id)
+    return _ENVS[task_id]
+
+
+def run_candidate(task_id: str, index: int) -> CandidateEpisode:
+    """Candidate episode `index` of a task and the pair it offers for each offset."""
+    env = _env(task_id)
+    seed = episode_seed(Split.HELDOUT, index)
+    episode = run_expert_episode(env, seed, EXPERT_NOISE, env.task.spec.max_episode_steps)
+    pairs: dict[int, PairCandidate] = {}
+    if episode.completed:
+        for offset in OFFSETS:
+            if episode.steps < offset:
+                continue
+            start = draw_start(seed, offset, episode.steps)
+            initial = episode.states[start]
+            actions = np.stack(episode.actions[start:start + offset]).astype(np.float32)
+            goal = replay(env, initial, actions)
+            pairs[offset] = PairCandidate(start, initial.to_vector(), goal.to_vector(), goal.object_pose,
+                                          goal.ee_pose, actions, success(initial, goal))
+    return CandidateEpisode(index, seed, episode.completed, episode.steps, pairs)
+
+
+@dataclass
+class TaskDraw:
+    """Collects a task's candidate episodes (in any order) and selects its pairs in seed order."""
+
+    task_id: str
+    action_dim: int
+    pairs_per_offset: int = PAIRS_PER_OFFSET
+    results: dict[int, CandidateEpisode] = field(default_factory=dict)
+    submitted: int = 0  # candidates 0 .. submitted-1 have been handed out
+
+    def add(self, result: CandidateEpisode) -> None:
+        self.results[result.index] = result
+
+    def selection(self) -> tuple[dict[int, list[CandidateEpisode]], int]:
+        """Per offset, the episodes whose pair is taken, from the contiguous prefix of
+        finished candidates; and the number of candidates that prefix spans."""
+        chosen: dict[int, list[CandidateEpisode]] = {offset: [] for offset in OFFSETS}
+        index = 0
+        while index in self.results and not self._full(chosen):
+            result = self.results[index]
+            for offset, candidate in result.pairs.items():
+                if len(chosen[offset]) < self.pairs_per_offset and not candidate.solved_at_start:
+                    chosen[offset].append(result)
+            index += 1
+        return chosen, index
+
+    def _full(self, chosen: dict[int, list[CandidateEpisode]]) -> bool:
+        return all(len(episodes) == self.pairs_per_offset for episodes in chosen.values())
+
+    @property
+    def done(self) -> bool:
+        return self._full(self.selection()[0])
+
+    def wanted(self) -> int:
+        """How many more candidates are worth running now: the largest shortfall of any
+        offset among everything finished so far, less what is still running."""
+        finished = list(self.results.values())
+        shortfall = max(self.pairs_per_offset - sum(offset in r.pairs and not r.pairs[offset].solved_at_start
+                                                    for r in finished) for offset in OFFSETS)
+        return max(0, shortfall - (self.submitted - len(self.results)))
+
+    def pairs(self) -> TaskPairs:
+        chosen, _ = self.selection()
+        rows = [(offset, result) for offset in OFFSETS for result in chosen[offset]]
+        candidates = [result.pairs[offset] for offset, result in rows]
+        actions = np.full((len(rows), max(OFFSETS), self.action_dim), np.nan, dtype=np.float32)
+        for i, ((offset, _), candidate) in enumerate(zip(rows, candidates)):
+            actions[i, :offset] = candidate.actions
+        arrays = {
+            "offset": np.array([offset for offset, _ in rows], dtype=np.int64),
+            "budget": np.array([BUDGETS[offset] for offset, _ in rows], dtype=np.int64),
+            "episode_seed": np.array([result.seed for _, result in rows], dtype=np.int64),
+            "start": np.array([c.start for c in candidates], dtype=np.int64),
+            "initial_state": np.stack([c.initial_state for c in candidates]),
+            "goal_state": np.stack([c.goal_state for c in candidates]),
+            "goal_object_pose": np.stack([c.goal_object_pose for c in candidates]),
+            "goal_ee_pose": np.stack([c.goal_ee_pose for c in candidates]),
+            "actions": actions,
+        }
+        return TaskPairs(self.task_id, arrays)
+
+    def manifest_entry(self) -> dict:
+        """What the manifest records about how the task's pairs were drawn."""
+        pairs = self.pairs()
+        _, spanned = self.selection()
+        episodes = [self.results[i] for i in range(spanned) if self.results[i].completed]
+        lengths = [e.steps for e in episodes]
+        return {
+            "sha256": pairs.sha256,
+            "pairs_per_offset": {str(o): int((pairs.arrays["offset"] == o).sum()) for o in OFFSETS},
+            "candidate_seeds": [episode_seed(Split.HELDOUT, 0), episode_seed(Split.HELDOUT, spanned - 1)],
+            "heldout_episodes": len(episodes),
+            "heldout_seeds": [e.seed for e in episodes],
+            "solved_at_start_rejected": {str(o): sum(o in e.pairs and e.pairs[o].solved_at_start for e in episodes)
+                                         for o in OFFSETS},
+            "too_short": {str(o): sum(e.steps < o for e in episodes) for o in OFFSETS},
+            "episode_length_range": [min(lengths), max(lengths)],
+            "episode_length_mean": float(np.mean(lengths)),
+        }
+
+
+def _status(draw: TaskDraw) -> str:
+    chosen, spanned = draw.selection()
+    counts = "/".join(str(len(chosen[o])) for o in OFFSETS)
+    return f"{draw.task_id}: {len(draw.results)} candidates run, pairs {counts} from the first {spanned}"
+
+
+def build_pairs(task_ids: list[str], action_dims: dict[str, int], workers: int | None = None,
+                pairs_per_offset: int = PAIRS_PER_OFFSET,
+                progress: Callable[[str], None] = lambda line: None) -> dict[str, TaskDraw]:
+    """Run candidate episodes of every task across `workers` processes (default: one per
+    CPU) until each task has `pairs_per_offset` pairs for every offset."""
+    workers = workers or os.cpu_count() or 1
+    draws = {t: TaskDraw(t, action_dims[t], pairs_per_offset) for t in task_ids}
+    if workers == 1:
+        for draw in draws.values():
+            while not draw.done:
+                _check_cap(draw)
+                draw.add(run_candidate(draw.task_id, draw.submitted))
+                draw.submitted += 1
+                progress(_status(draw))
+        return draws
+    context = multiprocessing.get_context("spawn")  # workers start clean: no inherited physics clients
+    with ProcessPoolExecutor(workers, mp_context=context) as pool:
+        running: dict[Future, TaskDraw] = {}
+        while True:
+            _submit(pool, draws, running, 2 * workers)
+            if not running:
+                break
+            finished, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in finished:
+                draw = running.pop(future)
+                draw.add(future.result())
+                progress(_status(draw))
+    return draws
+
+
+def _submit(pool: ProcessPoolExecutor, draws: dict[str, TaskDraw], running: dict[Future, TaskDraw],
+            capacity: int) -> None:
+    """Fill the pool round-robin with the next candidates of tasks that still need pairs."""
+    while len(running) < capacity:
+        open_draws = [d for d in draws.values() if not d.done and d.wanted() > 0]
+        if not open_draws:
+            return
+        for draw in open_draws:
+            if len(running) >= capacity:
+                return
+            _check_cap(draw)
+            running[pool.submit(run_candidate, draw.task_id, draw.submitted)] = draw
+            draw.submitted += 1
+
+
+def _check_cap(draw: TaskDraw) -> None:
+    if draw.submitted >= MAX_CANDIDATE_EPISODES:
+        chosen, _ = draw.selection()
+        counts = {o: len(chosen[o]) for o in OFFSETS}
+        raise PairBuildError(f"{draw.task_id}: {MAX_CANDIDATE_EPISODES} held-out candidate episodes gave only "
+                             f"{counts} pairs per offset (need {draw.pairs_per_offset}); too many episodes are "
+                             f"incomplete, shorter than an offset or solved at step 0")
