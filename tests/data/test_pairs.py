@@ -176,6 +176,14 @@ def test_built_pairs_take_one_start_per_episode_and_none_solved_at_step_0(small_
     assert min(episodes_per_offset.values()) == SMALL_PAIRS, "the build stops once every offset is full"
 
 
+def test_a_seed_range_that_cannot_fill_every_offset_is_a_clear_error(monkeypatch):
+    from cw_server.data import pair_builder
+
+    monkeypatch.setattr(pair_builder, "MAX_CANDIDATE_EPISODES", 2)
+    with pytest.raises(pair_builder.PairBuildError, match="2 held-out candidate episodes gave only"):
+        build_pairs([SMALL_TASK], {SMALL_TASK: 7}, workers=1, pairs_per_offset=SMALL_PAIRS)
+
+
 def test_built_pairs_replay_to_their_goal_bit_for_bit_in_a_fresh_process(small_benchmark):
     _, _, directory, _ = small_benchmark
     rows = list(range(len(load_pairs(SMALL_TASK, directory))))
