@@ -13,6 +13,7 @@ from pybullet_utils.bullet_client import BulletClient
 
 from cw_server.sim.controller import Workspace
 from cw_server.sim.robot import FINGER_OPEN
+from cw_server.sim.view import TaskView
 from cw_server.sim.world import Scene, World
 
 GRIP_OPEN = -1.0
@@ -31,6 +32,7 @@ class TaskSpec:
     # (expert episodes and held-out pair states) plus 5 cm, never below the table top
     # (benchmarks/RESULTS.md, "Episode physics").
     workspace: Workspace
+    view: TaskView = TaskView()  # front camera framing and point-cloud crop
 
 
 class Task(ABC):
