@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Install ContactWorld-PyBullet (server, client and test tools) into ./.venv.
+# Install ContactWorld-PyBullet (server, client and test tools) into ./.venv, every package pinned
+# by requirements.lock (the full lock CI tests; scripts/lock.sh regenerates it from constraints.txt).
 #
 # open3d's wheel links libusb and libgomp at import time, and the C client's test needs a C
 # compiler, libzmq3-dev and libmsgpack-dev; on Debian/Ubuntu they are installed here when
@@ -8,8 +9,11 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 missing=()
+# Captured once and searched from a here-string: `ldconfig -p | grep -q` under pipefail fails
+# whenever grep exits at its first match and ldconfig dies of SIGPIPE.
+libraries="$(ldconfig -p 2>/dev/null || true)"
 for lib in libusb-1.0.so.0 libgomp.so.1; do
-  ldconfig -p 2>/dev/null | grep -q "$lib" || missing+=("$lib")
+  grep -qF "$lib" <<<"$libraries" || missing+=("$lib")
 done
 if [ ${#missing[@]} -gt 0 ]; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
@@ -25,8 +29,12 @@ fi
 bash scripts/c_client_deps.sh
 
 python3 -m venv .venv
-.venv/bin/python -m pip install --quiet -c constraints.txt -e ".[server,dev]"
-echo "installed into .venv: $(.venv/bin/python -c 'import cw_server, pybullet, torch, open3d; print("cw_server ok, torch", torch.__version__, "open3d", open3d.__version__)' 2>/dev/null | tail -1)"
+# The lock as constraints: pip installs what setup.cfg asks for, each at the locked version (on
+# another platform, packages the lock lacks, such as open3d instead of open3d-cpu, resolve freely).
+.venv/bin/python -m pip install --quiet -c requirements.lock -e ".[server,dev]"
+bash scripts/check_lock.sh .venv/bin/python
+# Errors are shown, not hidden: a failed import here is the install's failure.
+echo "installed into .venv: $(.venv/bin/python -c 'import cw_server.paths, pybullet, torch, open3d; print("cw_server ok, torch", torch.__version__, "open3d", open3d.__version__)')"
 
 # The optional Node.js client (cw_client/js) and its test: its two npm packages, pinned by
 # package-lock.json. Without npm (or the registry) it is skipped with a note, not an error.

@@ -6,6 +6,7 @@ import sys
 from cw_client import __version__
 from cw_client.commands import Command, build_parser, run
 from cw_server.cli import collect, demo, evaluate, pairs, render, rollout, serve, tasks
+from cw_server.paths import MissingAssetError
 
 COMMANDS = {
     "demo": Command("start a server, score the reference checkpoint through the client, stop", demo.add_arguments,
@@ -22,7 +23,11 @@ COMMANDS = {
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run(build_parser("cw-server", "ContactWorld-PyBullet server tools", __version__, COMMANDS), argv)
+    try:
+        return run(build_parser("cw-server", "ContactWorld-PyBullet server tools", __version__, COMMANDS), argv)
+    except MissingAssetError as error:  # a broken install: one clear line, not a traceback
+        print(f"cw-server: {error}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -17,10 +17,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def task_rows() -> list[dict]:
-    try:
-        benchmark = read_manifest()["tasks"]
-    except FileNotFoundError:
-        benchmark = {}
+    benchmark = read_manifest()["tasks"]  # a missing manifest is a broken install: say so, never print "-"
     rows = []
     for task_id, factory in TASKS.items():
         spec, entry = factory().spec, benchmark.get(task_id, {})
@@ -38,10 +35,12 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(rows, indent=2))
         return 0
-    header = f"{'task':<28}{'category':<13}{'act':>4}  {'episode steps':<15}{'pairs ' + '/'.join(map(str, OFFSETS)):<22}randomisation"
-    print(header)
-    for row in rows:
+    pairs_title = "pairs " + "/".join(map(str, OFFSETS))
+    print(f"{'task':<28}{'category':<13}{'act':>4}  {'episode steps':<15}{pairs_title:<22}randomisation")
+    for row in rows:  # "-": a registered task the benchmark holds no pairs for
         lengths = "-" if row["episode_length_range"] is None else "{}-{}".format(*row["episode_length_range"])
-        pairs = "-" if row["pairs_per_offset"] is None else "/".join(str(row["pairs_per_offset"][str(o)]) for o in OFFSETS)
-        print(f"{row['task']:<28}{row['category']:<13}{row['action_dim']:>4}  {lengths:<15}{pairs:<22}{row['randomisation']}")
+        counts = row["pairs_per_offset"]
+        pairs = "-" if counts is None else "/".join(str(counts[str(o)]) for o in OFFSETS)
+        print(f"{row['task']:<28}{row['category']:<13}{row['action_dim']:>4}  {lengths:<15}{pairs:<22}"
+              f"{row['randomisation']}")
     return 0

@@ -26,7 +26,7 @@ import numpy as np
 from cw_server.data.rollout import ExpertEpisode, run_expert_episode
 from cw_server.data.splits import Split, episode_seed
 from cw_server.env import make_env
-from cw_server.paths import ASSETS_DIR
+from cw_server.paths import ASSETS_DIR, INSTALL_HINT, MissingAssetError, require
 from cw_server.sim.state import SimState
 from cw_server.tasks.success import success
 
@@ -184,7 +184,8 @@ def pair_path(task_id: str, directory: Path = BENCHMARK_DIR) -> Path:
 
 def read_manifest(path: Path = MANIFEST_PATH) -> dict:
     if not path.exists():
-        raise FileNotFoundError(f"no benchmark manifest at {path}: build it with `cw-server pairs build --write`")
+        raise MissingAssetError(f"no benchmark manifest at {path}: in a checkout, build it with "
+                                f"`cw-server pairs build --write`; otherwise {INSTALL_HINT}")
     return json.loads(path.read_text())
 
 
@@ -194,7 +195,7 @@ def load_pairs(task_id: str, directory: Path = BENCHMARK_DIR) -> TaskPairs:
     entry = manifest["tasks"].get(task_id)
     if entry is None:
         raise KeyError(f"the benchmark has no pairs for task {task_id!r}")
-    with np.load(pair_path(task_id, directory)) as data:
+    with np.load(require(pair_path(task_id, directory))) as data:
         pairs = TaskPairs(task_id, {name: data[name] for name in data.files})
     if pairs.sha256 != entry["sha256"]:
         raise BenchmarkIntegrityError(

@@ -11,7 +11,7 @@ import numpy as np
 from pybullet_utils.bullet_client import BulletClient
 
 from cw_client.modalities import FINGERS
-from cw_server.paths import PANDA_URDF
+from cw_server.paths import PANDA_URDF, require
 
 ARM_JOINT_NAMES = tuple(f"panda_joint{i}" for i in range(1, 8))
 FINGER_JOINT_NAMES = {"left": "panda_finger_joint1", "right": "panda_finger_joint2"}
@@ -47,7 +47,7 @@ class Panda:
     def __init__(self, client: BulletClient, base_position: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
         self.client = client
         self.body = client.loadURDF(
-            str(PANDA_URDF), basePosition=base_position, useFixedBase=True,
+            str(require(PANDA_URDF)), basePosition=base_position, useFixedBase=True,
         )
         joints = {}
         links = {}

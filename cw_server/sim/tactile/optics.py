@@ -30,7 +30,7 @@ import pathlib
 
 import numpy as np
 
-from cw_server.paths import TAXIM_TABLE
+from cw_server.paths import TAXIM_TABLE, require
 
 # Taxim's GelSight R1.5 image is psp.w x psp.h = 320 x 240; the table's x runs along the
 # 320 columns and y along the 240 rows (np.meshgrid(range(psp.w), range(psp.h))).
@@ -71,7 +71,7 @@ class GelOptics:
         # Portrait images are the calibration frame turned a quarter turn clockwise.
         self._portrait = rows > cols
 
-        with np.load(table_path or TAXIM_TABLE) as data:
+        with np.load(table_path or require(TAXIM_TABLE)) as data:
             bins = int(data["bins"])
             table = np.stack([data["grad_r"], data["grad_g"], data["grad_b"]])  # (3, m, d, 6)
         if table.shape != (3, bins, bins, 6):

@@ -1,0 +1,75 @@
+#!/usr/bin/env bash
+# The installed package must work on its own: build the wheel, check it carries every tracked
+# asset, install it (server extra, pinned by requirements.lock: the same command as
+# docker/Dockerfile's runtime stage) into a fresh virtualenv outside the checkout, and from a
+# directory outside the checkout run `cw-server tasks`, a make_env step and a one-pair evaluation
+# of the bundled reference checkpoint.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+checkout="$(pwd)"
+work="$(mktemp -d)"
+trap 'rm -rf "$work"' EXIT
+start=$SECONDS
+
+python3 -m pip wheel --quiet --no-deps --wheel-dir "$work/dist" .
+wheel="$(echo "$work"/dist/contactworld_pybullet-*.whl)"
+echo "built $(basename "$wheel") ($(du -h "$wheel" | cut -f1)) in $((SECONDS - start)) s"
+
+# Every asset git tracks must be in the wheel as cw_assets/... (a listing, not a guess).
+git ls-files assets | python3 -c '
+import sys, zipfile
+tracked = {"cw_assets/" + line.strip().removeprefix("assets/") for line in sys.stdin}
+packed = set(zipfile.ZipFile(sys.argv[1]).namelist())
+missing = sorted(tracked - packed)
+if missing:
+    sys.exit("the wheel lacks assets: " + ", ".join(missing))
+print(f"wheel carries all {len(tracked)} tracked asset files")
+' "$wheel"
+
+python3 -m venv "$work/venv"
+"$work/venv/bin/python" -m pip install --quiet -c requirements.lock "$wheel[server]"
+"$work/venv/bin/python" -m pip check
+echo "installed into a fresh virtualenv in $((SECONDS - start)) s"
+
+cd "$work"  # nothing from the checkout is importable from here
+bin="$work/venv/bin"
+"$bin/python" - "$checkout" <<'PY'
+import sys
+from pathlib import Path
+
+import cw_server
+from cw_server.paths import ASSETS_DIR
+
+checkout = Path(sys.argv[1]).resolve()
+for name, where in (("cw_server", Path(cw_server.__file__)), ("assets", ASSETS_DIR)):
+    if checkout in where.resolve().parents:
+        sys.exit(f"{name} resolved into the checkout ({where}), not the installed wheel")
+print("cw_server and its assets come from", ASSETS_DIR.parent)
+PY
+
+"$bin/cw-server" tasks
+"$bin/cw-server" tasks --json | "$bin/python" -c '
+import json, sys
+rows = json.load(sys.stdin)
+empty = [r["task"] for r in rows if r["pairs_per_offset"] is None or r["episode_length_range"] is None]
+if empty:
+    sys.exit(f"cw-server tasks has no benchmark facts for {empty}")
+print(f"cw-server tasks: benchmark facts for all {len(rows)} tasks")
+'
+
+"$bin/python" -c '
+import numpy as np
+from cw_client.modalities import ALL_MODALITIES
+from cw_server.env import make_env
+env = make_env("insertion_usb", ALL_MODALITIES, seed=0)  # every asset: URDF, meshes, Taxim table
+obs, info = env.reset(seed=0)
+obs, reward, terminated, truncated, info = env.step(np.zeros(env.action_space.shape, np.float32))
+env.close()
+print("make_env: insertion_usb reset and stepped; observations", sorted(obs))
+'
+
+checkpoint="$("$bin/python" -c 'from cw_server.paths import REFERENCE_CHECKPOINT; print(REFERENCE_CHECKPOINT)')"
+"$bin/cw-server" evaluate --checkpoint "$checkpoint" --task insertion_usb --pairs-per-offset 1 --offsets 12 \
+  --envs 1 --threads 1 --out "$work/evaluation"
+test -s "$work/evaluation/metrics_summary.json"
+echo "wheel smoke passed in $((SECONDS - start)) s"
