@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The installed package must work on its own: build the wheel, check it carries every tracked
-# asset, install it (server extra, pinned by requirements.lock: the same command as
-# docker/Dockerfile's runtime stage) into a fresh virtualenv outside the checkout, and from a
+# asset, install it (server extra, pinned by requirements.lock, with scripts/install_runtime.sh as
+# docker/Dockerfile's runtime stage does) into a fresh virtualenv outside the checkout, and from a
 # directory outside the checkout run `cw-server tasks`, a make_env step and a one-pair evaluation
 # of the bundled reference checkpoint.
 set -euo pipefail
@@ -27,8 +27,8 @@ print(f"wheel carries all {len(tracked)} tracked asset files")
 ' "$wheel"
 
 python3 -m venv "$work/venv"
-"$work/venv/bin/python" -m pip install --quiet -c requirements.lock "$wheel[server]"
-"$work/venv/bin/python" -m pip check
+bash scripts/install_runtime.sh "$work/venv/bin/python" deps
+bash scripts/install_runtime.sh "$work/venv/bin/python" "$wheel"
 echo "installed into a fresh virtualenv in $((SECONDS - start)) s"
 
 cd "$work"  # nothing from the checkout is importable from here
@@ -72,4 +72,14 @@ checkpoint="$("$bin/python" -c 'from cw_server.paths import REFERENCE_CHECKPOINT
 "$bin/cw-server" evaluate --checkpoint "$checkpoint" --task insertion_usb --pairs-per-offset 1 --offsets 12 \
   --envs 1 --threads 1 --out "$work/evaluation"
 test -s "$work/evaluation/metrics_summary.json"
+
+# A broken install says what is missing (one line, exit 2) instead of printing "-" everywhere.
+manifest="$("$bin/python" -c 'from cw_server.data.pairs import MANIFEST_PATH; print(MANIFEST_PATH)')"
+rm "$manifest"
+if "$bin/cw-server" tasks > /dev/null 2> "$work/tasks.err"; then
+  echo "cw-server tasks succeeded without its benchmark manifest" >&2
+  exit 1
+fi
+grep -q "no benchmark manifest at $manifest" "$work/tasks.err"
+echo "without its manifest: $(cat "$work/tasks.err")"
 echo "wheel smoke passed in $((SECONDS - start)) s"
