@@ -81,5 +81,5 @@ if "$bin/cw-server" tasks > /dev/null 2> "$work/tasks.err"; then
   exit 1
 fi
 grep -q "no benchmark manifest at $manifest" "$work/tasks.err"
-echo "without its manifest: $(cat "$work/tasks.err")"
+echo "without its manifest: $(tail -n 1 "$work/tasks.err")"
 echo "wheel smoke passed in $((SECONDS - start)) s"

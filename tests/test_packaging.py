@@ -86,7 +86,7 @@ def test_in_a_checkout_git_wins_over_the_environment(monkeypatch):
 def test_the_package_metadata_carries_the_licences_of_what_it_ships():
     distribution = importlib.metadata.distribution("contactworld-pybullet")
     assert distribution.metadata["License"] == "MIT"
-    assert set(distribution.metadata.get_all("License-File")) == {
+    assert set(distribution.metadata.get_all("License-File") or []) == {
         "LICENSE", "NOTICE", "assets/robots/panda/LICENSE.txt", "assets/tactile/taxim_gelsight_r15/LICENSE.md"}
     assert "Apache License" in (ROOT / "assets/robots/panda/LICENSE.txt").read_text()
     assert "MIT License" in (ROOT / "assets/tactile/taxim_gelsight_r15/LICENSE.md").read_text()
