@@ -20,10 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def task_rows() -> list[dict]:
-    try:
-        benchmark = read_manifest()["tasks"]
-    except FileNotFoundError:
-        benchmark = {}
+    benchmark = read_manifest()["tasks"]  # a missing manifest is a broken install: say so, never print "-"
     rows = []
     for task_id, factory in TASKS.items():
         spec, entry = factory().spec, benchmark.get(task_id, {})
@@ -47,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     header = (f"{'task':<28}{'category':<13}{'act':>4}  {'episode steps':<15}{'pairs ' + offsets:<22}"
               f"{'hard ' + offsets:<21}randomisation")
     print(header)
-    for row in rows:
+    for row in rows:  # "-": a registered task the benchmark holds no pairs for
         lengths = "-" if row["episode_length_range"] is None else "{}-{}".format(*row["episode_length_range"])
         pairs, hard = (("-" if counts is None else "/".join(str(counts[str(o)]) for o in OFFSETS))
                        for counts in (row["pairs_per_offset"], row["hard_pairs_per_offset"]))
