@@ -39,6 +39,9 @@ class Client:
         self.name = name
         # A random prefix keeps ids unique across processes: the server's reply cache is keyed by id.
         self._id_prefix = secrets.token_hex(8)
+        # One routing id for every socket this client opens: without authentication the server
+        # keeps session-less replies per routing id, so a retry on a new socket finds its reply.
+        self._routing_id = b"cw-" + secrets.token_bytes(12)
         self._counter = itertools.count(1)
         self._context = zmq.Context.instance()
         self._socket: zmq.Socket | None = None
@@ -49,6 +52,7 @@ class Client:
         if self._socket is None:
             sock = self._context.socket(zmq.REQ)
             sock.setsockopt(zmq.LINGER, 0)  # a closed socket must not keep resending a dead request
+            sock.setsockopt(zmq.ROUTING_ID, self._routing_id)
             sock.connect(self.address)
             self._socket = sock
         return self._socket

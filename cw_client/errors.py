@@ -8,19 +8,24 @@ from __future__ import annotations
 
 class ProtocolError(Exception):
     """A request that failed with a protocol error code; `retryable` tells a client
-    whether the same request may succeed later unchanged."""
+    whether the same request may succeed later unchanged, `retry_after_s` (quota refusals
+    only, else None) after how many seconds it may."""
 
     code = "UNKNOWN"
     retryable = False
 
-    def __init__(self, message: str, *, retryable: bool | None = None) -> None:
+    def __init__(self, message: str, *, retryable: bool | None = None, retry_after_s: float | None = None) -> None:
         super().__init__(message)
         self.message = message
+        self.retry_after_s = retry_after_s
         if retryable is not None:
             self.retryable = retryable
 
     def to_wire(self) -> dict:
-        return {"code": self.code, "message": self.message, "retryable": bool(self.retryable)}
+        wire = {"code": self.code, "message": self.message, "retryable": bool(self.retryable)}
+        if self.retry_after_s is not None:
+            wire["retry_after_s"] = float(self.retry_after_s)
+        return wire
 
 
 class InvalidArgument(ProtocolError):
@@ -40,7 +45,8 @@ class FailedPrecondition(ProtocolError):
 
 
 class ResourceExhausted(ProtocolError):
-    """A limit is reached (sessions, uploads, message or upload size); may succeed later."""
+    """A limit or quota is reached (sessions, uploads, jobs, message or upload size); may
+    succeed later."""
     code = "RESOURCE_EXHAUSTED"
     retryable = True
 
@@ -82,7 +88,9 @@ def error_from_wire(error: dict) -> ProtocolError:
     """The typed exception for a reply's `error` map (unknown codes give ProtocolError)."""
     code = str(error.get("code", "UNKNOWN"))
     cls = ERROR_CLASSES.get(code, ProtocolError)
-    exc = cls(str(error.get("message", "")), retryable=bool(error.get("retryable", cls.retryable)))
+    after = error.get("retry_after_s")
+    exc = cls(str(error.get("message", "")), retryable=bool(error.get("retryable", cls.retryable)),
+              retry_after_s=float(after) if isinstance(after, (int, float)) and not isinstance(after, bool) else None)
     if cls is ProtocolError:
         exc.code = code
     return exc

@@ -22,6 +22,7 @@ DEFAULT_ADDRESS = "tcp://127.0.0.1:5555"
 MAX_MESSAGE_BYTES = 64 * 1024 * 1024  # the server's ZMQ_MAXMSGSIZE; docs/protocol.md "Limits"
 MAX_ARRAY_DIMS = 8
 MAX_NESTING = 64  # maps and lists inside each other; deeper values are refused, not recursed into
+MAX_REQUEST_ELEMENTS = 4096  # msgpack values in one request frame (scan_frame); bodies are small maps
 
 # dtype code -> numpy dtype. Codes are numpy's array-interface strings: byte order first
 # ('<' little endian, '|' not applicable), then kind and size in bytes.
@@ -127,6 +128,80 @@ def unpack_frame(frame: bytes, *, max_bytes: int = MAX_MESSAGE_BYTES) -> Any:
         reason = str(exc) or "malformed or truncated data"
         raise InvalidArgument(f"not a single msgpack value: {type(exc).__name__}: {reason}") from None
     return obj
+
+
+# msgpack header byte -> (bytes of a fixed payload | a length field, kind). Kinds: "s" scalar,
+# "str", "bin", "array", "map"; a length field is ("len", width). Extension types are absent:
+# the protocol has none, so they fail the scan like the reserved byte 0xc1.
+_FIXED = {0xc0: 0, 0xc2: 0, 0xc3: 0, 0xca: 4, 0xcb: 8, 0xcc: 1, 0xcd: 2, 0xce: 4, 0xcf: 8,
+          0xd0: 1, 0xd1: 2, 0xd2: 4, 0xd3: 8}
+_SIZED = {0xc4: (1, "bin"), 0xc5: (2, "bin"), 0xc6: (4, "bin"), 0xd9: (1, "str"), 0xda: (2, "str"),
+          0xdb: (4, "str"), 0xdc: (2, "array"), 0xdd: (4, "array"), 0xde: (2, "map"), 0xdf: (4, "map")}
+_EXTENSIONS = frozenset((0xc7, 0xc8, 0xc9, 0xd4, 0xd5, 0xd6, 0xd7, 0xd8))
+
+
+def scan_frame(frame: bytes, *, max_elements: int = MAX_REQUEST_ELEMENTS, max_depth: int = MAX_NESTING) -> None:
+    """Walk a frame's msgpack headers without building any value: InvalidArgument unless it
+    is one value of at most `max_elements` values and `max_depth` nested containers whose
+    map keys are all strings and which holds no extension type.
+
+    Run before decoding, it bounds the decoder's work by the element count instead of the
+    frame size (a frame of empty maps or nils costs a C decoder seconds and gigabytes, and
+    this walk stops after `max_elements` headers); string and bin payloads are skipped, not
+    read, so a 1 MiB upload chunk costs one header."""
+    end = len(frame)
+    position = elements = 0
+    remaining = [1]  # values still to read in each open container, the outermost first
+    is_map = [False]
+    seen = [0]
+    while remaining:
+        if remaining[-1] == 0:
+            remaining.pop(), is_map.pop(), seen.pop()
+            continue
+        if position >= end:
+            raise InvalidArgument("not a single msgpack value: truncated data")
+        key = is_map[-1] and seen[-1] % 2 == 0
+        remaining[-1] -= 1
+        seen[-1] += 1
+        elements += 1
+        if elements > max_elements:
+            raise InvalidArgument(f"a request holds at most {max_elements} msgpack values")
+        byte = frame[position]
+        position += 1
+        count, kind = 0, "s"
+        if byte <= 0x7f or byte >= 0xe0:
+            pass
+        elif byte <= 0x8f:
+            count, kind = byte & 0x0f, "map"
+        elif byte <= 0x9f:
+            count, kind = byte & 0x0f, "array"
+        elif byte <= 0xbf:
+            position += byte & 0x1f
+            kind = "str"
+        elif byte in _FIXED:
+            position += _FIXED[byte]
+        elif byte in _SIZED:
+            width, kind = _SIZED[byte]
+            if position + width > end:
+                raise InvalidArgument("not a single msgpack value: truncated data")
+            count = int.from_bytes(frame[position:position + width], "big")
+            position += width
+            if kind in ("str", "bin"):
+                position += count
+        elif byte in _EXTENSIONS:
+            raise InvalidArgument("msgpack extension types are not part of the protocol")
+        else:
+            raise InvalidArgument(f"not a single msgpack value: reserved byte 0x{byte:02x}")
+        if key and kind != "str":
+            raise InvalidArgument("map keys must be strings")
+        if kind in ("map", "array"):
+            if len(remaining) > max_depth:
+                raise InvalidArgument(f"values nested deeper than {max_depth} levels are refused")
+            remaining.append(2 * count if kind == "map" else count)
+            is_map.append(kind == "map")
+            seen.append(0)
+    if position != end:
+        raise InvalidArgument("not a single msgpack value: " + ("truncated data" if position > end else "extra data"))
 
 
 def request(op: str, body: dict | None = None, *, request_id: str, session: str | None = None) -> dict:

@@ -5,12 +5,13 @@ import sys
 
 from cw_client import __version__
 from cw_client.commands import Command, build_parser, run
-from cw_server.cli import collect, demo, evaluate, pairs, render, rollout, serve, tasks
+from cw_server.cli import collect, demo, evaluate, keys, pairs, render, rollout, serve, tasks
 
 COMMANDS = {
     "demo": Command("start a server, score the reference checkpoint through the client, stop", demo.add_arguments,
                     demo.run),
     "serve": Command("run the evaluation server (ZeroMQ, protocol v1)", serve.add_arguments, serve.run),
+    "keys": Command("make CURVE key pairs for the server and its users", keys.add_arguments, keys.run),
     "render": Command("write a PNG per observation and a contact sheet", render.add_arguments, render.run),
     "tasks": Command("list the tasks with their benchmark pairs", tasks.add_arguments, tasks.run),
     "pairs": Command("rebuild or check the held-out initial-goal pairs", pairs.add_arguments, pairs.run),

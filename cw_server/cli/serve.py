@@ -3,19 +3,27 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 from pathlib import Path
 
 from cw_client.protocol import DEFAULT_ADDRESS
-from cw_server.service.server import Server, ServerConfig
+from cw_server.service.config import ServerConfig, read_config_file
+from cw_server.service.server import InsecureBind, Server
 
 DEFAULTS = ServerConfig()
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bind", default=DEFAULT_ADDRESS,
-                        help="ZeroMQ address (default: loopback only; use tcp://0.0.0.0:PORT to accept others)")
+                        help="ZeroMQ address (default: loopback only; a non-loopback address needs --auth)")
     parser.add_argument("--state-dir", type=Path, default=DEFAULTS.state_dir,
-                        help="jobs, results and uploads live here and survive restarts")
+                        help="jobs, results, uploads and audit.jsonl live here and survive restarts")
+    parser.add_argument("--auth", type=Path, default=None, metavar="DIR",
+                        help="CURVE authentication: DIR/server.key_secret and one DIR/users/NAME.key per user")
+    parser.add_argument("--insecure", action="store_true",
+                        help="allow a non-loopback --bind without --auth (trusted networks only)")
+    parser.add_argument("--config", type=Path, default=None, metavar="TOML",
+                        help="job limits, per-user quotas and admins (docs/protocol.md, Security)")
     parser.add_argument("--max-sessions", type=int, default=DEFAULTS.max_sessions)
     parser.add_argument("--idle-timeout", type=float, default=DEFAULTS.idle_timeout_s,
                         help="seconds without traffic after which a session or upload is dropped")
@@ -23,12 +31,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="session processes started ahead of `open`")
     parser.add_argument("--job-parallel", type=int, default=DEFAULTS.job_parallel, help="evaluations run at once")
     parser.add_argument("--job-threads", type=int, default=DEFAULTS.job_threads, help="torch threads per evaluation")
+    parser.add_argument("--job-retries", type=int, default=DEFAULTS.job_retries,
+                        help="automatic restarts of a job whose evaluation process died")
 
 
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    config = ServerConfig(bind=args.bind, state_dir=args.state_dir, max_sessions=args.max_sessions,
-                          idle_timeout_s=args.idle_timeout, spare_workers=args.spare_workers,
-                          job_parallel=args.job_parallel, job_threads=args.job_threads)
-    Server(config).serve_forever()
+    try:
+        settings = read_config_file(args.config) if args.config else {}
+        config = ServerConfig(bind=args.bind, state_dir=args.state_dir, max_sessions=args.max_sessions,
+                              idle_timeout_s=args.idle_timeout, spare_workers=args.spare_workers,
+                              job_parallel=args.job_parallel, job_threads=args.job_threads,
+                              job_retries=args.job_retries, auth_dir=args.auth, insecure=args.insecure, **settings)
+        server = Server(config)
+    except (InsecureBind, ValueError, OSError) as error:
+        print(f"cw-server serve: {error}", file=sys.stderr)
+        return 2
+    server.serve_forever()
     return 0

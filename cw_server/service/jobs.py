@@ -6,6 +6,9 @@ spec.json, episodes.jsonl (appended per chunk), progress.json and metrics_summar
 Jobs run in their own process (`python -m cw_server.service.job_worker FOLDER`), so a
 crash or a cancel kills nothing else. Killing the server loses no finished result: on
 start, queued and running jobs are queued again and resume from their episodes file.
+A job process that dies while the server runs is started again the same way, at most
+`retries` times, before the job fails. Nothing here waits for a process: cancel sends
+SIGTERM and `tick` reaps (and after a grace period kills) it later.
 """
 from __future__ import annotations
 
@@ -16,6 +19,7 @@ import secrets
 import signal
 import subprocess
 import sys
+import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -23,11 +27,14 @@ from cw_client.errors import Cancelled, FailedPrecondition, InvalidArgument, Not
 from cw_client.jsonfile import write_json
 from cw_server.eval.spec import EvaluationSpec
 from cw_server.provenance import now
+from cw_server.service.access import Caller, may_see
+from cw_server.service.limits import JobLimits, brief, is_int
 
 PR_SET_PDEATHSIG = 1
 QUEUED, RUNNING, DONE, FAILED, CANCELLED = "queued", "running", "done", "failed", "cancelled"
 FINAL = (DONE, FAILED, CANCELLED)
 LOG_TAIL_LINES = 20
+KILL_AFTER_S = 10.0  # a terminated job process still alive after this is killed
 
 
 @dataclass
@@ -45,6 +52,9 @@ class Job:
     message: str | None = None
     success_rate: float | None = None
     per_offset: dict | None = None  # offset -> success rate (mean over seeds), for leaderboards
+    owner: str | None = None  # the user who submitted it (None without authentication)
+    published: bool = False  # listed by `results` for everyone, not only its owner
+    restarts: int = 0  # automatic restarts after its process died
 
 
 def die_with_parent() -> None:
@@ -59,19 +69,22 @@ def die_with_parent() -> None:
         pass
 
 
-def spec_from_body(body: dict, task: str, threads: int) -> EvaluationSpec:
-    """The evaluation a `submit` body asks for; InvalidArgument for anything malformed."""
+def spec_from_body(body: dict, task: str, threads: int, limits: JobLimits) -> EvaluationSpec:
+    """The evaluation a `submit` body asks for, within `limits`; InvalidArgument for anything
+    malformed or too large."""
     def ints(key: str):
         value = body.get(key)
         if value is None:
             return None
-        if not isinstance(value, list) or not all(isinstance(v, int) and not isinstance(v, bool) for v in value):
-            raise InvalidArgument(f"{key} must be a list of ints; got {value!r:.80}")
+        if not isinstance(value, list) or not all(is_int(v) for v in value):
+            raise InvalidArgument(f"{key} must be a list of ints; got {brief(value)}")
         return tuple(value)
 
     pairs = body.get("pairs_per_offset")
-    if pairs is not None and (not isinstance(pairs, int) or isinstance(pairs, bool)):
-        raise InvalidArgument(f"pairs_per_offset must be an int; got {pairs!r:.50}")
+    if pairs is not None and not is_int(pairs):
+        raise InvalidArgument(f"pairs_per_offset must be an int; got {brief(pairs)}")
+    seeds = ints("seeds")
+    limits.check(seeds=len(seeds or (0,)), pairs_per_offset=pairs, episodes=0)
     name = body.get("name")
     if name is not None and (not isinstance(name, str) or not 0 < len(name) <= 100):
         raise InvalidArgument("name must be a string of 1 to 100 characters")
@@ -84,20 +97,27 @@ def spec_from_body(body: dict, task: str, threads: int) -> EvaluationSpec:
         if ints(key) is not None:
             arguments[key] = ints(key)
     try:
-        return EvaluationSpec(**arguments)
+        spec = EvaluationSpec(**arguments)
     except ValueError as error:
         raise InvalidArgument(str(error)) from None
+    limits.check(seeds=len(spec.seeds), pairs_per_offset=pairs, episodes=episodes(spec))
+    return spec
+
+
+def episodes(spec: EvaluationSpec) -> int:
+    return len(spec.pairs()) * len(spec.seeds)
 
 
 class JobQueue:
     """Durable job records plus at most `parallel` running evaluation processes."""
 
-    def __init__(self, directory: Path, *, parallel: int = 1) -> None:
+    def __init__(self, directory: Path, *, parallel: int = 1, retries: int = 2) -> None:
         self.directory = directory
         self.directory.mkdir(parents=True, exist_ok=True)
-        self.parallel = parallel
+        self.parallel, self.retries = parallel, retries
         self.jobs: dict[str, Job] = {}
         self.running: dict[str, subprocess.Popen] = {}
+        self.stopping: list[tuple[subprocess.Popen, float]] = []  # cancelled processes, SIGTERM time
         for path in sorted(self.directory.glob("*/job.json")):
             try:
                 job = Job(**json.loads(path.read_text()))
@@ -121,13 +141,19 @@ class JobQueue:
     def _save(self, job: Job) -> None:
         write_json(self.folder(job.id) / "job.json", asdict(job))
 
-    def get(self, job_id) -> Job:
-        if not isinstance(job_id, str) or job_id not in self.jobs:
-            raise NotFound(f"no job {job_id!r:.60}")
-        return self.jobs[job_id]
+    def get(self, job_id: str, caller: Caller) -> Job:
+        """The job, NOT_FOUND when it does not exist or belongs to another user."""
+        job = self.jobs.get(job_id)
+        if job is None or not may_see(caller, job.owner):
+            raise NotFound(f"no job {brief(job_id)}")
+        return job
 
-    def status(self, job_id) -> dict:
-        job = self.get(job_id)
+    def queued_by(self, owner: str | None) -> int:
+        """Jobs of `owner` not yet finished (queued or running)."""
+        return sum(1 for j in self.jobs.values() if j.owner == owner and j.state not in FINAL)
+
+    def status(self, job_id: str, caller: Caller) -> dict:
+        job = self.get(job_id, caller)
         progress = {"done": 0, "total": job.total}
         path = self.folder(job.id) / "progress.json"
         if path.exists():
@@ -137,7 +163,8 @@ class JobQueue:
                 pass
         return {"job": job.id, "name": job.name, "task": job.task, "state": job.state, "progress": progress,
                 "submitted": job.submitted, "started": job.started, "finished": job.finished,
-                "message": job.message, "log_tail": self.log_tail(job.id)}
+                "message": job.message, "restarts": job.restarts, "published": job.published,
+                "log_tail": self.log_tail(job.id)}
 
     def log_tail(self, job_id: str) -> list[str]:
         path = self.folder(job_id) / "log.txt"
@@ -146,8 +173,8 @@ class JobQueue:
         lines = path.read_text(errors="replace").splitlines()
         return [line for line in lines if line.strip() and not line.startswith("argv[0]")][-LOG_TAIL_LINES:]
 
-    def result(self, job_id) -> dict:
-        job = self.get(job_id)
+    def result(self, job_id: str, caller: Caller) -> dict:
+        job = self.get(job_id, caller)
         if job.state == CANCELLED:
             raise Cancelled(f"job {job.id} was cancelled")
         if job.state == FAILED:
@@ -156,21 +183,32 @@ class JobQueue:
             raise FailedPrecondition(f"job {job.id} is {job.state}; its result exists once it is done")
         return {"summary": json.loads((self.folder(job.id) / "metrics_summary.json").read_text())}
 
-    def cancel(self, job_id) -> dict:
-        job = self.get(job_id)
+    def cancel(self, job_id: str, caller: Caller) -> dict:
+        """Cancel without waiting: the process gets SIGTERM now and is reaped by `tick`."""
+        job = self.get(job_id, caller)
         if job.state not in FINAL:
             process = self.running.pop(job.id, None)
             if process is not None:
                 process.terminate()
-                process.wait(10)
+                self.stopping.append((process, time.monotonic()))
             self._finish(job, CANCELLED, "cancelled by request")
         return {"job": job.id, "state": job.state}
 
-    def results(self) -> dict:
-        done = [j for j in self.jobs.values() if j.state == DONE]
+    def publish(self, job_id: str, caller: Caller, published: bool) -> dict:
+        """List (or stop listing) a job in everyone's `results`; only its owner (or an admin) may."""
+        job = self.get(job_id, caller)
+        if job.published != published:
+            job.published = published
+            self._save(job)
+        return {"job": job.id, "published": job.published}
+
+    def results(self, caller: Caller) -> dict:
+        """Finished jobs: published ones for everyone, unpublished ones for their owner."""
+        done = [j for j in self.jobs.values() if j.state == DONE and (j.published or may_see(caller, j.owner))]
         done.sort(key=lambda j: (j.finished or "", j.id))
         return {"results": [{"job": j.id, "name": j.name, "task": j.task, "checkpoint_sha256": j.checkpoint_sha256,
-                             "success_rate": j.success_rate, "per_offset": j.per_offset, "finished": j.finished}
+                             "success_rate": j.success_rate, "per_offset": j.per_offset, "finished": j.finished,
+                             "owner": j.owner, "published": j.published}
                             for j in done]}
 
     def _finish(self, job: Job, state: str, message: str | None) -> None:
@@ -191,11 +229,17 @@ class JobQueue:
             job = self.jobs[job_id]
             if code == 0 and (self.folder(job_id) / "metrics_summary.json").exists():
                 self._finish(job, DONE, None)
+                continue
+            tail = self.log_tail(job_id)
+            reason = f"evaluation exited with status {code}: {tail[-1] if tail else 'no log'}"
+            if job.restarts < self.retries:  # resume from the episodes already on disk
+                job.state, job.restarts, job.message = QUEUED, job.restarts + 1, f"restarted after: {reason}"
+                self._save(job)
             else:
-                tail = self.log_tail(job_id)
-                self._finish(job, FAILED, f"evaluation exited with status {code}: {tail[-1] if tail else 'no log'}")
+                self._finish(job, FAILED, reason)
+        self._reap_stopping()
         queued = sorted((j for j in self.jobs.values() if j.state == QUEUED), key=lambda j: (j.submitted, j.id))
-        for job in queued[: max(0, self.parallel - len(self.running))]:
+        for job in queued[: max(0, self.parallel - len(self.running) - len(self.stopping))]:
             folder = self.folder(job.id)
             with open(folder / "log.txt", "ab") as log:
                 self.running[job.id] = subprocess.Popen(
@@ -204,11 +248,22 @@ class JobQueue:
             job.state, job.started = RUNNING, job.started or now()
             self._save(job)
 
+    def _reap_stopping(self) -> None:
+        """Forget cancelled processes that exited; kill those that outlived the grace period."""
+        alive = []
+        for process, since in self.stopping:
+            if process.poll() is None:
+                if time.monotonic() - since > KILL_AFTER_S:
+                    process.kill()
+                alive.append((process, since))
+        self.stopping = alive
+
     def stop(self) -> None:
         """Stop running evaluations; their jobs stay `running` on disk and resume on restart."""
-        for process in self.running.values():
+        processes = list(self.running.values()) + [process for process, _ in self.stopping]
+        for process in processes:
             process.terminate()
-        for process in self.running.values():
+        for process in processes:
             try:
                 process.wait(10)
             except subprocess.TimeoutExpired:

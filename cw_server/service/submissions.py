@@ -2,8 +2,10 @@
 
 The safe checkpoint loader needs torch and takes a moment, so it runs in its own worker
 process ("validator") and the socket loop only waits for its answer. Submissions are
-validated in arrival order; a malformed checkpoint is refused with the loader's reason
-and leaves the upload and the job queue as they were.
+validated in arrival order; a malformed checkpoint is refused with the loader's reason,
+its upload is deleted (its slot freed at once, not after the idle timeout) and the job
+queue stays as it was. Sizes (limits.py) and the caller's quotas are checked before the
+validator is asked, and the job belongs to the caller.
 """
 from __future__ import annotations
 
@@ -12,8 +14,11 @@ from typing import Callable
 
 from cw_client.errors import FailedPrecondition, Internal, InvalidArgument, ProtocolError
 from cw_client.protocol import pack, reply_error, reply_ok, unpack
+from cw_server.service.access import Caller, object_id
 from cw_server.service.catalogue import Catalogue
-from cw_server.service.jobs import Job, JobQueue, spec_from_body
+from cw_server.service.jobs import Job, JobQueue, episodes, spec_from_body
+from cw_server.service.limits import JobLimits
+from cw_server.service.quotas import Quotas
 from cw_server.service.replies import Entry
 from cw_server.service.uploads import UploadStore
 from cw_server.service.workers import Worker
@@ -23,25 +28,29 @@ Complete = Callable[[Entry, tuple, bytes], None]  # answer a request (and its pa
 
 class Submissions:
     def __init__(self, catalogue: Catalogue, uploads: UploadStore, jobs: JobQueue, *, job_threads: int,
-                 complete: Complete) -> None:
+                 limits: JobLimits, quotas: Quotas, complete: Complete) -> None:
         self.catalogue, self.uploads, self.jobs = catalogue, uploads, jobs
-        self.job_threads = job_threads
+        self.job_threads, self.limits, self.quotas = job_threads, limits, quotas
         self.complete = complete
         self.validator: Worker | None = None
-        self.pending: deque = deque()  # (route, request, entry, upload id), in validator order
+        self.pending: deque = deque()  # (route, request, entry, upload id, caller), in validator order
 
     def start(self) -> None:
         self.validator = Worker("validator")
 
-    def submit(self, route: tuple, request: dict, entry: Entry) -> None:
+    def submit(self, route: tuple, request: dict, entry: Entry, caller: Caller) -> None:
         """Check what can be checked here, then hand the file to the validator."""
         body = request["body"]
+        upload_id = object_id(body, "upload")
         task = self.catalogue.task(body.get("task"))
-        spec_from_body(body, task, self.job_threads)  # refuse a bad spec before validating anything
-        upload = self.uploads.verify(body.get("upload"))
+        spec_from_body(body, task, self.job_threads, self.limits)  # refuse a bad spec before validating anything
+        upload = self.uploads.verify(upload_id, caller)
         if any(item[3] == upload.id for item in self.pending):
             raise FailedPrecondition(f"upload {upload.id} is already being submitted")
-        self.pending.append((route, request, entry, upload.id))
+        self.quotas.check_jobs(caller.user, self.jobs.queued_by(caller.user)
+                               + sum(1 for item in self.pending if item[4].user == caller.user))
+        self.quotas.check_submission(caller.user, task)
+        self.pending.append((route, request, entry, upload.id, caller))
         self.validator.send({"id": request["id"], "op": "validate", "body": {"path": str(upload.path)}})
 
     def on_validator(self) -> None:
@@ -53,31 +62,34 @@ class Submissions:
         header, frame = received
         if header.get("ready") or not self.pending:
             return
-        route, request, entry, upload_id = self.pending.popleft()
+        route, request, entry, upload_id, caller = self.pending.popleft()
         if not header.get("ok"):
+            self.uploads.discard(upload_id)  # a refused checkpoint holds no upload slot
             self.complete(entry, route, frame)
             return
         try:
-            job = self._queue(request["body"], upload_id, unpack(frame)["body"])
+            job = self._queue(request["body"], upload_id, unpack(frame)["body"], caller)
             self.complete(entry, route, pack(reply_ok(request["id"], {"job": job.id, "state": job.state})))
         except ProtocolError as error:
+            self.uploads.discard(upload_id)
             self.complete(entry, route, pack(reply_error(request["id"], error.to_wire())))
 
-    def _queue(self, body: dict, upload_id: str, checked: dict) -> Job:
+    def _queue(self, body: dict, upload_id: str, checked: dict, caller: Caller) -> Job:
         task = body["task"]
         if checked["task"] is not None and checked["task"] != task:
             raise InvalidArgument(f"the checkpoint was trained for task {checked['task']!r}, not {task!r}")
-        spec = spec_from_body(body, task, self.job_threads)
+        spec = spec_from_body(body, task, self.job_threads, self.limits)
         job_id = self.jobs.new_id()
         self.uploads.take(upload_id, self.jobs.folder(job_id) / "checkpoint.tar")
         job = Job(id=job_id, name=spec.name or checked["checkpoint_sha256"][:12], task=task, spec=spec.to_dict(),
-                  checkpoint_sha256=checked["checkpoint_sha256"], total=len(spec.pairs()) * len(spec.seeds))
+                  checkpoint_sha256=checked["checkpoint_sha256"], total=episodes(spec), owner=caller.user)
         self.jobs.add(job)
+        self.quotas.record_submission(caller.user, task)
         return job
 
     def _validator_died(self) -> None:
         while self.pending:
-            route, request, entry, _ = self.pending.popleft()
+            route, request, entry, _, _ = self.pending.popleft()
             error = Internal("the checkpoint validator died; submit again")
             self.complete(entry, route, pack(reply_error(request["id"], error.to_wire())))
         self.validator.retire()

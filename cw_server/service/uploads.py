@@ -1,8 +1,9 @@
 """Chunked checkpoint uploads: sequential chunks into a file, checked by size and sha256.
 
-An upload lives in state_dir/uploads/<id>.part until a successful `submit` moves it into its job; an
-aborted one (the client vanished) is deleted after the idle timeout. A chunk that fails a
-check is not written, so a failed request changes nothing.
+An upload lives in state_dir/uploads/<id>.part until a successful `submit` moves it into its job;
+one whose checkpoint is refused, or that its client aborts (`upload_abort`), is deleted at
+once, and one whose client vanished after the idle timeout. A chunk that fails a check is
+not written, so a failed request changes nothing. Uploads belong to the user who began them.
 """
 from __future__ import annotations
 
@@ -15,6 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from cw_client.errors import FailedPrecondition, InvalidArgument, NotFound, ResourceExhausted
+from cw_server.service.access import Caller, may_see
+from cw_server.service.limits import brief, is_int
 
 SHA256_PATTERN = re.compile(r"^[0-9a-f]{64}$")
 
@@ -25,6 +28,7 @@ class Upload:
     path: Path
     size: int
     sha256: str
+    owner: str | None = None
     received: int = 0
     digest: "hashlib._Hash" = field(default_factory=hashlib.sha256)
     touched: float = field(default_factory=time.monotonic)
@@ -43,10 +47,10 @@ class UploadStore:
         self.max_bytes, self.chunk_bytes, self.max_uploads = max_bytes, chunk_bytes, max_uploads
         self.uploads: dict[str, Upload] = {}
 
-    def begin(self, body: dict) -> dict:
+    def begin(self, body: dict, caller: Caller) -> dict:
         size, sha256 = body.get("size"), body.get("sha256")
-        if not isinstance(size, int) or isinstance(size, bool) or size < 1:
-            raise InvalidArgument(f"size must be a positive int; got {size!r:.50}")
+        if not is_int(size) or size < 1:
+            raise InvalidArgument(f"size must be a positive int; got {brief(size)}")
         if not isinstance(sha256, str) or not SHA256_PATTERN.match(sha256):
             raise InvalidArgument("sha256 must be 64 lower-case hex digits")
         if size > self.max_bytes:
@@ -56,22 +60,23 @@ class UploadStore:
         upload_id = f"u-{secrets.token_hex(8)}"
         path = self.directory / f"{upload_id}.part"
         path.write_bytes(b"")
-        self.uploads[upload_id] = Upload(upload_id, path, size, sha256)
+        self.uploads[upload_id] = Upload(upload_id, path, size, sha256, caller.user)
         return {"upload": upload_id, "chunk_bytes": self.chunk_bytes}
 
-    def get(self, upload_id) -> Upload:
-        if not isinstance(upload_id, str) or upload_id not in self.uploads:
-            raise NotFound(f"no upload {upload_id!r:.60} (finished, expired or never begun)")
-        upload = self.uploads[upload_id]
+    def get(self, upload_id: str, caller: Caller) -> Upload:
+        """The upload, NOT_FOUND when it does not exist or belongs to another user."""
+        upload = self.uploads.get(upload_id)
+        if upload is None or not may_see(caller, upload.owner):
+            raise NotFound(f"no upload {brief(upload_id)} (finished, expired or never begun)")
         upload.touched = time.monotonic()
         return upload
 
-    def chunk(self, body: dict) -> dict:
-        upload = self.get(body.get("upload"))
+    def chunk(self, upload_id: str, body: dict, caller: Caller) -> dict:
+        upload = self.get(upload_id, caller)
         offset, data = body.get("offset"), body.get("data")
         if not isinstance(data, (bytes, bytearray)):
             raise InvalidArgument("data must be msgpack bin")
-        if not isinstance(offset, int) or isinstance(offset, bool):
+        if not is_int(offset):
             raise InvalidArgument("offset must be an int")
         if len(data) > self.chunk_bytes or not data:
             raise InvalidArgument(f"a chunk holds 1 to {self.chunk_bytes} bytes; got {len(data)}")
@@ -85,9 +90,15 @@ class UploadStore:
         upload.received += len(data)
         return {"upload": upload.id, "received": upload.received}
 
-    def verify(self, upload_id) -> Upload:
+    def abort(self, upload_id: str, caller: Caller) -> dict:
+        """`upload_abort`: the client gives the upload up; its slot and bytes are freed now."""
+        upload = self.get(upload_id, caller)
+        self.discard(upload.id)
+        return {"upload": upload.id, "aborted": True}
+
+    def verify(self, upload_id: str, caller: Caller) -> Upload:
         """A complete upload whose bytes hash to the announced sha256 (it stays stored)."""
-        upload = self.get(upload_id)
+        upload = self.get(upload_id, caller)
         if not upload.complete:
             raise FailedPrecondition(f"upload incomplete: {upload.received} of {upload.size} bytes received")
         if upload.digest.hexdigest() != upload.sha256:

@@ -20,7 +20,7 @@ from typing import Callable
 import numpy as np
 
 from cw_client.errors import FailedPrecondition, Internal, InvalidArgument, NotFound, ProtocolError
-from cw_client.protocol import pack, reply_error, reply_ok, unpack
+from cw_client.protocol import decode_values, pack, reply_error, reply_ok, unpack, unpack_frame
 
 _CONTEXT = multiprocessing.get_context("spawn")
 # A session steps one simulation: thread pools in numpy's BLAS or open3d's OpenMP would only
@@ -156,20 +156,24 @@ def _worker_main(conn: Connection, handler: str) -> None:
     conn.send_bytes(pack({"ready": True}))
     while True:
         try:
-            message = unpack(conn.recv_bytes())
+            frame = conn.recv_bytes()
         except (EOFError, OSError):
             return
         header: dict = {}
-        try:
+        request_id = None
+        try:  # decoding is inside: a request the worker cannot read fails alone, the session lives on
+            message = unpack_frame(frame)
+            request_id = message["id"]
+            message["body"] = decode_values(message["body"])
             header, body = handle(message)
-            reply = reply_ok(message["id"], body)
+            reply = reply_ok(request_id, body)
             header = {"ok": True, **header}
         except ProtocolError as error:
-            reply = reply_error(message["id"], error.to_wire())
+            reply = reply_error(request_id, error.to_wire())
             header = {"ok": False}
         except Exception as error:  # a bug or a simulator failure: report it, end the session
             traceback.print_exc()
-            reply = reply_error(message["id"], Internal(f"{type(error).__name__}: {error}").to_wire())
+            reply = reply_error(request_id, Internal(f"{type(error).__name__}: {error}").to_wire())
             header = {"ok": False, "closed": True}
         conn.send_bytes(pack(header))
         conn.send_bytes(pack(reply))

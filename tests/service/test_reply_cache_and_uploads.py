@@ -8,8 +8,13 @@ import numpy as np
 import pytest
 
 from cw_client.errors import FailedPrecondition, InvalidArgument, NotFound, ResourceExhausted
-from cw_server.service.replies import ENDED_SESSIONS, SESSION_REPLIES, ReplyCache, fingerprint
+from cw_server.service.access import Caller
+from cw_server.service.replies import CLIENT_REPLIES, ENDED_SESSIONS, SESSION_REPLIES, ReplyCache, fingerprint
 from cw_server.service.uploads import UploadStore
+
+ALICE = Caller(user="alice", admin=False, client=b"alice")
+BOB = Caller(user="bob", admin=False, client=b"bob")
+ADMIN = Caller(user="root", admin=True, client=b"root")
 
 
 def test_fingerprint_ignores_key_order_but_not_values():
@@ -24,29 +29,58 @@ def test_a_reused_id_for_another_request_is_refused_and_an_identical_one_found()
     cache = ReplyCache()
     digest = fingerprint("step", {"action": [0.0]})
     assert cache.lookup("s", "r1", digest) is None
-    entry = cache.begin("s", "r1", digest)
-    entry.frame = b"reply"
+    entry = cache.begin("s", "r1", digest, session=True)
+    cache.store(entry, b"reply")
     assert cache.lookup("s", "r1", digest).frame == b"reply"
     with pytest.raises(InvalidArgument, match="already used"):
         cache.lookup("s", "r1", fingerprint("step", {"action": [1.0]}))
-    assert cache.lookup("other", "r1", digest) is None  # ids are per session
+    assert cache.lookup("other", "r1", digest) is None  # ids are per table (session or client)
 
 
 def test_eviction_keeps_the_latest_replies_and_never_an_entry_in_flight():
     cache = ReplyCache()
-    first = cache.begin("s", 0, b"d0")  # stays in flight
+    first = cache.begin("s", 0, b"d0", session=True)  # stays in flight
     for i in range(1, SESSION_REPLIES + 5):
-        cache.begin("s", i, b"d%d" % i).frame = b"x"
+        cache.store(cache.begin("s", i, b"d%d" % i, session=True), b"x")
     assert cache.lookup("s", 0, b"d0") is first
-    first.frame = b"done"
-    cache.begin("s", "next", b"dn").frame = b"x"
+    cache.store(first, b"done")
+    cache.store(cache.begin("s", "next", b"dn", session=True), b"x")
     assert cache.lookup("s", 0, b"d0") is None
     assert cache.lookup("s", SESSION_REPLIES + 4, b"d%d" % (SESSION_REPLIES + 4)) is not None
     cache.retire_session("s")
     assert cache.lookup("s", "next", b"dn") is not None  # a retried close still finds its reply
+    assert cache.lookup("s", SESSION_REPLIES + 4, b"d%d" % (SESSION_REPLIES + 4)) is None  # only the last is kept
     for i in range(ENDED_SESSIONS):
         cache.retire_session(f"later-{i}")
     assert cache.lookup("s", "next", b"dn") is None
+
+
+def test_the_cache_is_bounded_in_bytes_per_table_and_in_all():
+    cache = ReplyCache(max_bytes=10_000, table_bytes=4_000)
+    for i in range(10):  # one session's replies: at most table_bytes, the newest always kept
+        cache.store(cache.begin("s", i, b"d", session=True), b"x" * 1_500)
+    assert cache.bytes == 3_000 and cache.lookup("s", 9, b"d") is not None and cache.lookup("s", 7, b"d") is None
+    cache.store(cache.begin("big", 0, b"d", session=True), b"x" * 6_000)  # over table_bytes alone: kept
+    assert cache.lookup("big", 0, b"d") is not None
+    for t in range(3):  # more tables: the oldest replies of all go first
+        cache.store(cache.begin(f"t{t}", 0, b"d", session=True), b"x" * 1_000)
+    assert cache.bytes <= 10_000
+    assert cache.lookup("s", 8, b"d") is None and cache.lookup("t2", 0, b"d") is not None
+    cache.retire_session("big")
+    for i in range(ENDED_SESSIONS + 1):
+        cache.retire_session(f"ended-{i}")
+    assert cache.lookup("big", 0, b"d") is None
+    assert cache.bytes == sum(len(e.frame) for rows in cache._tables.values() for e in rows.values())
+
+
+def test_one_clients_requests_never_evict_anothers():
+    cache = ReplyCache()
+    victim = cache.begin("c:victim", 1, b"chunk", session=False)
+    cache.store(victim, b"upload_chunk reply")
+    for i in range(CLIENT_REPLIES + 100):
+        cache.store(cache.begin("c:attacker", i, b"ping", session=False), b"pong")
+    assert cache.lookup("c:victim", 1, b"chunk") is victim
+    assert cache.lookup("c:attacker", 1, b"chunk") is None  # and the same id is another client's own
 
 
 def test_uploads_check_every_chunk_and_a_failed_one_stores_nothing(tmp_path):
@@ -55,36 +89,51 @@ def test_uploads_check_every_chunk_and_a_failed_one_stores_nothing(tmp_path):
     store = UploadStore(tmp_path / "u", max_bytes=100, chunk_bytes=4)
     assert not (tmp_path / "u" / "u-stale.part").exists()
     data = b"0123456789"
-    upload = store.begin({"size": len(data), "sha256": hashlib.sha256(data).hexdigest()})["upload"]
-    assert store.chunk({"upload": upload, "offset": 0, "data": data[:4]})["received"] == 4
+    upload = store.begin({"size": len(data), "sha256": hashlib.sha256(data).hexdigest()}, ALICE)["upload"]
+    assert store.chunk(upload, {"offset": 0, "data": data[:4]}, ALICE)["received"] == 4
     for bad, error in (({"offset": 0, "data": data[4:8]}, FailedPrecondition),  # a replayed offset
                        ({"offset": 4, "data": data[4:9]}, InvalidArgument),  # over the chunk size
                        ({"offset": 4, "data": "text"}, InvalidArgument)):
         with pytest.raises(error):
-            store.chunk({"upload": upload, **bad})
+            store.chunk(upload, bad, ALICE)
     assert store.uploads[upload].path.read_bytes() == data[:4]
     with pytest.raises(FailedPrecondition, match="incomplete"):
-        store.verify(upload)
-    store.chunk({"upload": upload, "offset": 4, "data": data[4:8]})
-    store.chunk({"upload": upload, "offset": 8, "data": data[8:]})
-    store.take(store.verify(upload).id, tmp_path / "job" / "checkpoint.tar")
+        store.verify(upload, ALICE)
+    store.chunk(upload, {"offset": 4, "data": data[4:8]}, ALICE)
+    store.chunk(upload, {"offset": 8, "data": data[8:]}, ALICE)
+    store.take(store.verify(upload, ALICE).id, tmp_path / "job" / "checkpoint.tar")
     assert (tmp_path / "job" / "checkpoint.tar").read_bytes() == data
     with pytest.raises(NotFound):
-        store.get(upload)
+        store.get(upload, ALICE)
 
 
 def test_uploads_refuse_bad_announcements_and_wrong_hashes_and_expire(tmp_path):
     store = UploadStore(tmp_path, max_bytes=100, chunk_bytes=64)
     with pytest.raises(ResourceExhausted):
-        store.begin({"size": 101, "sha256": "0" * 64})
+        store.begin({"size": 101, "sha256": "0" * 64}, ALICE)
     for body in ({"size": 0, "sha256": "0" * 64}, {"size": 5, "sha256": "xyz"}, {"size": True, "sha256": "0" * 64}):
         with pytest.raises(InvalidArgument):
-            store.begin(body)
-    upload = store.begin({"size": 3, "sha256": "0" * 64})["upload"]
-    store.chunk({"upload": upload, "offset": 0, "data": b"abc"})
+            store.begin(body, ALICE)
+    upload = store.begin({"size": 3, "sha256": "0" * 64}, ALICE)["upload"]
+    store.chunk(upload, {"offset": 0, "data": b"abc"}, ALICE)
     with pytest.raises(FailedPrecondition, match="sha256"):
-        store.verify(upload)
+        store.verify(upload, ALICE)
     path = store.uploads[upload].path
     store.uploads[upload].touched = time.monotonic() - 10
     store.reap(idle_s=5)
     assert not path.exists() and upload not in store.uploads
+
+
+def test_an_upload_is_its_owners_and_an_abort_frees_its_slot_at_once(tmp_path):
+    store = UploadStore(tmp_path, max_bytes=100, chunk_bytes=64, max_uploads=1)
+    upload = store.begin({"size": 3, "sha256": "0" * 64}, ALICE)["upload"]
+    with pytest.raises(ResourceExhausted):
+        store.begin({"size": 3, "sha256": "0" * 64}, BOB)
+    for op in (lambda: store.chunk(upload, {"offset": 0, "data": b"abc"}, BOB), lambda: store.abort(upload, BOB)):
+        with pytest.raises(NotFound):  # as if it did not exist
+            op()
+    assert store.get(upload, ADMIN).owner == "alice"
+    path = store.uploads[upload].path
+    assert store.abort(upload, ALICE) == {"upload": upload, "aborted": True}
+    assert not path.exists()
+    store.begin({"size": 3, "sha256": "0" * 64}, BOB)  # the slot is free again

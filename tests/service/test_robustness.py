@@ -142,13 +142,19 @@ def test_a_malformed_envelope_gets_its_typed_error(live_server, bystander, field
     pytest.param({"id": 2**63 + 5}, id="id-uint64"),
     pytest.param({"id": -3}, id="id-negative-int"),
     pytest.param({"id": "é" * 128}, id="id-128-unicode-chars"),
-    pytest.param({"body": {"client": DEEP_BUT_LEGAL}}, id="40-deep-nesting"),
 ])
 def test_well_formed_edge_envelopes_are_served(live_server, bystander, fields):
     fields = {"id": new_id("edge"), **fields}
     reply = exchange(live_server.address, hello_frame(**fields))
     assert reply["ok"] is True, reply.get("error")
     assert reply["id"] == fields["id"] and reply["body"]["protocol"] == "1.0"
+    bystander.check()
+
+
+def test_a_40_deep_value_is_decoded_and_judged_by_its_op(live_server, bystander):
+    """Nesting within the limit passes the decoder: the refusal is hello's own (client must be a string)."""
+    reply = exchange(live_server.address, hello_frame(id=new_id("deep"), body={"client": DEEP_BUT_LEGAL}))
+    assert "client must be a string" in expect_error(reply, "INVALID_ARGUMENT")["message"]
     bystander.check()
 
 

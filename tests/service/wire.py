@@ -92,7 +92,7 @@ def error_code(reply: dict) -> str:
     assert reply["v"] == 1, reply
     assert reply["ok"] is False, f"expected an error reply, got ok with {sorted(reply.get('body', {}))}"
     error = reply["error"]
-    assert set(error) == {"code", "message", "retryable"}, error
+    assert {"code", "message", "retryable"} <= set(error) <= {"code", "message", "retryable", "retry_after_s"}, error
     assert isinstance(error["message"], str) and error["message"], error
     return error["code"]
 

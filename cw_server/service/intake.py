@@ -1,0 +1,63 @@
+"""From ROUTER frames to a checked request: framing, identity, bounded decoding.
+
+Everything here runs in the socket loop on bytes anyone can send, so the work per frame is
+bounded before any value is built (protocol.scan_frame: element count, nesting, str map
+keys, no extension types), and nothing large is copied or repr'd.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from cw_client.errors import InvalidArgument
+from cw_client.protocol import check_request, decode_values, scan_frame, unpack_frame
+from cw_server.service.access import Caller
+
+
+@dataclass(frozen=True)
+class Route:
+    """Where a reply goes: the peer's routing id and whether it framed with a delimiter (REQ)."""
+
+    identity: bytes
+    delimited: bool
+
+
+def split(frames: list) -> tuple[Route, list, str | None]:
+    """(route, payload frames, ZAP user) of a message read with copy=False (zmq.Frame) or as bytes."""
+    user = None
+    if frames and not isinstance(frames[-1], bytes):
+        user = frames[-1].get("User-Id") or None  # set by the authenticator (auth.py) under CURVE
+        frames = [frame.bytes for frame in frames]
+    identity, rest = frames[0], frames[1:]
+    delimited = bool(rest) and rest[0] == b""
+    return Route(identity, delimited), rest[1:] if delimited else rest, user
+
+
+def caller_of(route: Route, user: str | None, admins: frozenset[str]) -> Caller:
+    """Without authentication the caller is anonymous and their replies are the connection's."""
+    return Caller(user=user, admin=user is not None and user in admins,
+                  client=user.encode() if user is not None else route.identity)
+
+
+def read(payload: list) -> object:
+    """The one frame of a request as plain msgpack values, its size and shape checked first
+    (InvalidArgument otherwise). `request_id_of` then reads its id, so that an error about
+    the envelope or a bad array inside it (`checked`) still names its request."""
+    if len(payload) != 1:
+        raise InvalidArgument(f"a request is exactly one frame after the delimiter; got {len(payload)}")
+    scan_frame(payload[0])
+    message = unpack_frame(payload[0])
+    return message
+
+
+def request_id_of(message: object):
+    if isinstance(message, dict):
+        found = message.get("id")
+        if isinstance(found, (str, int)) and not isinstance(found, bool):
+            return found
+    return None
+
+
+def checked(message: object) -> dict:
+    request = check_request(message)
+    request["body"] = decode_values(request["body"])
+    return request
