@@ -7,6 +7,10 @@ socket that lost its reply can never send again, and the request is sent again w
 retried `open` opens no second session. After `retries` retries the call raises
 DeadlineExceeded. Every `ok: false` reply is raised as its typed exception (errors.py).
 
+With `server_key` and `client_key` the connection is CURVE-encrypted and authenticated
+(docs/protocol.md, "Security"): the server admits only clients whose public key it knows,
+and a wrong key gets no reply at all (so it ends as DeadlineExceeded, not as an error).
+
 Not thread-safe: a REQ socket carries one request at a time; use one Client per thread.
 """
 from __future__ import annotations
@@ -20,6 +24,7 @@ import numpy as np
 import zmq
 
 from cw_client.errors import DeadlineExceeded, InvalidArgument, error_from_wire
+from cw_client.keys import client_key_pair, make_curve_client, server_public_key
 from cw_client.protocol import DEFAULT_ADDRESS, PROTOCOL_VERSION, pack, request, unpack
 
 
@@ -30,9 +35,14 @@ class Client:
     describes it, so the document is the reference for every field."""
 
     def __init__(self, address: str = DEFAULT_ADDRESS, *, timeout_s: float = 30.0, retries: int = 3,
-                 name: str = "cw-client") -> None:
+                 name: str = "cw-client", server_key=None, client_key=None) -> None:
+        """`server_key`: the server's public key (z85 text or a .key file); `client_key`:
+        this user's NAME.key_secret file. Both or neither."""
         if timeout_s <= 0 or retries < 0:
             raise ValueError(f"timeout_s must be > 0 and retries >= 0; got {timeout_s}, {retries}")
+        if (server_key is None) != (client_key is None):
+            raise ValueError("CURVE needs both server_key and client_key")
+        self._curve = (server_public_key(server_key), client_key_pair(client_key)) if server_key is not None else None
         self.address = address
         self.timeout_s = float(timeout_s)
         self.retries = int(retries)
@@ -53,6 +63,8 @@ class Client:
             sock = self._context.socket(zmq.REQ)
             sock.setsockopt(zmq.LINGER, 0)  # a closed socket must not keep resending a dead request
             sock.setsockopt(zmq.ROUTING_ID, self._routing_id)
+            if self._curve is not None:
+                make_curve_client(sock, *self._curve)
             sock.connect(self.address)
             self._socket = sock
         return self._socket

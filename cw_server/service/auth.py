@@ -23,6 +23,7 @@ log = logging.getLogger("cw_server.service.auth")
 SERVER_KEY = "server.key_secret"
 USERS = "users"
 LOCAL_HOSTS = ("localhost",)
+ZAP_DOMAIN = "contactworld"  # the socket's ZAP domain; the authenticator's keys are configured for it
 
 
 class KeyNameAuthenticator(ThreadAuthenticator):
@@ -67,9 +68,9 @@ def enable_curve(context: zmq.Context, socket: zmq.Socket, directory: Path) -> K
         raise ValueError(f"no user keys in {directory / USERS}: nobody could connect")
     authenticator = KeyNameAuthenticator(context, names)
     authenticator.start()
-    authenticator.configure_curve(domain="*", location=str(directory / USERS))
+    authenticator.configure_curve(domain=ZAP_DOMAIN, location=str(directory / USERS))
     socket.curve_secretkey, socket.curve_publickey, socket.curve_server = secret, public, True
-    socket.zap_domain = b"contactworld"
+    socket.zap_domain = ZAP_DOMAIN.encode()
     log.info("CURVE authentication: %d users (%s)", len(names), ", ".join(sorted(names.values())))
     return authenticator
 

@@ -2,7 +2,8 @@
 
 The server runs as a subprocess on a free loopback port with its own state folder; its
 output goes to state_dir/server.log (pybullet prints to stdout). Readiness is a raw
-`ping` over a REQ socket, so this module depends on no client library.
+`ping` over a REQ socket, so this module depends on no client library; for a server run
+with `--auth`, `curve` gives the keys that ping uses.
 """
 from __future__ import annotations
 
@@ -17,6 +18,8 @@ from pathlib import Path
 import msgpack
 import zmq
 
+from cw_client.keys import make_curve_client
+
 
 def free_port() -> int:
     with socket.socket() as s:
@@ -29,11 +32,12 @@ class ServerProcess:
 
     stdout/stderr go to files in `state_dir` (pybullet prints to stdout); `log()` reads them."""
 
-    def __init__(self, state_dir: Path, *extra: str, port: int | None = None) -> None:
+    def __init__(self, state_dir: Path, *extra: str, port: int | None = None, curve: tuple | None = None) -> None:
         self.state_dir = Path(state_dir)
         self.port = port or free_port()
         self.address = f"tcp://127.0.0.1:{self.port}"
         self.extra = extra
+        self.curve = curve  # (server public key, (client public, client secret))
         self.process: subprocess.Popen | None = None
 
     def start(self, timeout_s: float = 60.0) -> "ServerProcess":
@@ -58,6 +62,8 @@ class ServerProcess:
         context = zmq.Context.instance()
         sock = context.socket(zmq.REQ)
         sock.setsockopt(zmq.LINGER, 0)
+        if self.curve is not None:
+            make_curve_client(sock, *self.curve)
         sock.connect(self.address)
         try:
             sock.send(msgpack.packb({"v": 1, "id": f"live-{time.monotonic_ns()}", "op": "ping", "body": {}}))

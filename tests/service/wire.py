@@ -15,6 +15,7 @@ from pathlib import Path
 import msgpack
 import zmq
 
+from cw_client.keys import make_curve_client
 from cw_client.protocol import pack, request, unpack
 
 TASK = "insertion_usb"
@@ -32,13 +33,16 @@ def new_id(prefix: str = "t") -> str:
 
 
 class Raw:
-    """One REQ (or DEALER) socket connected to the server."""
+    """One REQ (or DEALER) socket connected to the server; `curve` = (server public key,
+    (client public, client secret)) makes it a CURVE client."""
 
-    def __init__(self, address: str, *, dealer: bool = False) -> None:
+    def __init__(self, address: str, *, dealer: bool = False, curve: tuple | None = None) -> None:
         self.address = address
         self.dealer = dealer
         self.socket = zmq.Context.instance().socket(zmq.DEALER if dealer else zmq.REQ)
         self.socket.setsockopt(zmq.LINGER, 0)
+        if curve is not None:
+            make_curve_client(self.socket, *curve)
         self.socket.connect(address)
 
     # bytes level
@@ -106,8 +110,8 @@ class Episode:
     """One session opened over its own REQ socket, tracking t as the server reports it."""
 
     def __init__(self, address: str, *, offset: int = OFFSET, pair: int = 0, modalities: list[str] | None = None,
-                 seed: int | None = None) -> None:
-        self.raw = Raw(address)
+                 seed: int | None = None, curve: tuple | None = None) -> None:
+        self.raw = Raw(address, curve=curve)
         body = {"task": TASK, "offset": offset, "pair": pair}
         if modalities is not None:
             body["modalities"] = modalities
