@@ -35,9 +35,11 @@ class Client:
     describes it, so the document is the reference for every field."""
 
     def __init__(self, address: str = DEFAULT_ADDRESS, *, timeout_s: float = 30.0, retries: int = 3,
-                 name: str = "cw-client", server_key=None, client_key=None) -> None:
+                 name: str = "cw-client", server_key=None, client_key=None, probe_s: float | None = None) -> None:
         """`server_key`: the server's public key (z85 text or a .key file); `client_key`:
-        this user's NAME.key_secret file. Both or neither."""
+        this user's NAME.key_secret file. Both or neither. With `probe_s`, the first call
+        is preceded by a `ping` that must be answered within that many seconds, so that an
+        address where nothing listens (or keys the server refuses) fails fast."""
         if timeout_s <= 0 or retries < 0:
             raise ValueError(f"timeout_s must be > 0 and retries >= 0; got {timeout_s}, {retries}")
         if (server_key is None) != (client_key is None):
@@ -53,6 +55,7 @@ class Client:
         # keeps session-less replies per routing id, so a retry on a new socket finds its reply.
         self._routing_id = b"cw-" + secrets.token_bytes(12)
         self._counter = itertools.count(1)
+        self._probe_s = probe_s
         self._context = zmq.Context.instance()
         self._socket: zmq.Socket | None = None
 
@@ -81,6 +84,8 @@ class Client:
     def call(self, op: str, body: dict | None = None, *, session: str | None = None) -> dict:
         """Send one request and return its reply body; raises the reply's typed error, or
         DeadlineExceeded when no reply came after all retries."""
+        if self._probe_s is not None:
+            self._probe()
         request_id = self.next_id()
         frame = pack(request(op, body, request_id=request_id, session=session))
         for _attempt in range(self.retries + 1):
@@ -92,6 +97,20 @@ class Client:
             self._drop_socket()
         raise DeadlineExceeded(f"no reply from {self.address} to {op!r} (id {request_id}) within "
                                f"{self.timeout_s:g} s, {self.retries + 1} attempts")
+
+    def _probe(self) -> None:
+        probe_s, self._probe_s = self._probe_s, None
+        request_id = self.next_id()
+        timeout_s, self.timeout_s = self.timeout_s, probe_s
+        try:
+            reply = self._exchange(pack(request("ping", request_id=request_id)), request_id)
+        finally:
+            self.timeout_s = timeout_s
+        if reply is None:
+            self._drop_socket()
+            self._probe_s = probe_s
+            raise DeadlineExceeded(f"nothing answers at {self.address} within {probe_s:g} s (is the server running"
+                                   f"{'; does it know your key' if self._curve else ''}?)")
 
     def _exchange(self, frame: bytes, request_id: str) -> dict | None:
         """Send FRAME and wait up to timeout_s for the reply to REQUEST_ID; None on timeout.

@@ -67,7 +67,9 @@ class FakeServer:
 
 def scripted(answers: dict[str, Callable[[dict], dict]]) -> Handler:
     """A handler answering each op with ANSWERS[op](body) as an ok reply (for client-side
-    logic over a server state a test wants, e.g. a failed job)."""
+    logic over a server state a test wants, e.g. a failed job); `ping` (the `cw` probe)
+    is answered unless scripted."""
+    answers = {"ping": lambda body: {"time": 0.0}, **answers}
 
     def handle(request: dict, index: int) -> dict:
         return reply_ok(request["id"], answers[request["op"]](request.get("body", {})))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -24,6 +25,16 @@ def test_an_unreachable_server_is_one_error_line_and_exit_2():
     assert result.returncode == 2
     assert result.stderr.startswith("error: DEADLINE_EXCEEDED: ") and "Traceback" not in result.stderr
     assert result.stderr.count("\n") == 1
+
+
+def test_with_nothing_listening_cw_says_so_within_seconds():
+    """The default reply timeout is 30 s with retries; the first-call probe answers in ~3 s."""
+    started = time.monotonic()
+    result = subprocess.run([sys.executable, "-m", "cw_client.cli", "tasks", "--server",
+                             f"tcp://127.0.0.1:{free_port()}"], capture_output=True, text=True, timeout=60)
+    elapsed = time.monotonic() - started
+    assert result.returncode == 2 and "nothing answers at tcp://127.0.0.1:" in result.stderr
+    assert elapsed < 20, f"took {elapsed:.0f} s"
 
 
 def test_a_missing_checkpoint_is_reported_without_a_traceback(tmp_path, capsys):

@@ -211,3 +211,31 @@ def test_a_public_bind_without_auth_is_refused(tmp_path):
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 2
     assert "refusing to bind" in result.stderr and "--auth" in result.stderr and "--insecure" in result.stderr
+
+
+# --- the `cw` command line finds server and keys without --server ------------------------
+
+def test_cw_reads_the_server_and_keys_from_the_environment(server, keys, monkeypatch, capsys):
+    from cw_client.cli import main as cw
+
+    monkeypatch.setenv("CW_CONFIG", str(keys["clients"] / "absent.toml"))
+    monkeypatch.setenv("CW_SERVER", server.address)
+    monkeypatch.setenv("CW_KEY", str(keys["clients"] / "alice.key_secret"))
+    monkeypatch.setenv("CW_SERVER_KEY", str(keys["auth"] / "server.key"))
+    assert cw(["tasks"]) == 0
+    assert TASK in capsys.readouterr().out
+    monkeypatch.setenv("CW_KEY", str(keys["clients"] / "eve.key_secret"))  # a key the server does not know
+    assert cw(["tasks", "--timeout", "1"]) == 2
+    assert "nothing answers at" in capsys.readouterr().err
+
+
+def test_cw_reads_them_from_a_config_file(server, keys, monkeypatch, capsys):
+    from cw_client.cli import main as cw
+
+    config = keys["clients"] / "cw.toml"
+    config.write_text(f'server = "{server.address}"\nkey = "{keys["clients"] / "bob.key_secret"}"\n'
+                      f'server_key = "{keys["pairs"]["server"][0].decode()}"\n')
+    for name in ("CW_SERVER", "CW_KEY", "CW_SERVER_KEY"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv("CW_CONFIG", str(config))
+    assert cw(["results"]) == 0
