@@ -18,6 +18,8 @@ struct cw_client {
     int timeout_ms, retries;
     char prefix[17]; /* random 64-bit hex id prefix, unique per client */
     unsigned long long counter;
+    int curve;       /* 1: CURVE keys below are set on every socket */
+    char server_key[CW_KEY_CHARS + 1], public_key[CW_KEY_CHARS + 1], secret_key[CW_KEY_CHARS + 1];
 };
 
 /* ---- errors ---- */
@@ -258,9 +260,22 @@ int cw_pack_f32_array(msgpack_packer *pk, const float *v, size_t n) {
 
 static int open_socket(cw_client *c, cw_error *err) {
     int linger = 0;
+    char routing_id[20];
+    /* one routing id for every socket of this client: without authentication the server
+     * keeps session-less replies per routing id, so a retry on a new socket finds its reply */
+    snprintf(routing_id, sizeof routing_id, "cw-%s", c->prefix);
     if (!(c->sock = zmq_socket(c->ctx, ZMQ_REQ)))
         return cw_fail(err, "UNAVAILABLE", "zmq_socket: %s", zmq_strerror(zmq_errno()));
-    if (zmq_setsockopt(c->sock, ZMQ_LINGER, &linger, sizeof linger) ||
+    if (c->curve && (zmq_setsockopt(c->sock, ZMQ_CURVE_SERVERKEY, c->server_key, CW_KEY_CHARS + 1) ||
+                     zmq_setsockopt(c->sock, ZMQ_CURVE_PUBLICKEY, c->public_key, CW_KEY_CHARS + 1) ||
+                     zmq_setsockopt(c->sock, ZMQ_CURVE_SECRETKEY, c->secret_key, CW_KEY_CHARS + 1))) {
+        int e = zmq_errno();
+        zmq_close(c->sock);
+        c->sock = NULL;
+        return cw_fail(err, "INVALID_ARGUMENT", "CURVE keys refused by libzmq: %s", zmq_strerror(e));
+    }
+    if (zmq_setsockopt(c->sock, ZMQ_ROUTING_ID, routing_id, strlen(routing_id)) ||
+        zmq_setsockopt(c->sock, ZMQ_LINGER, &linger, sizeof linger) ||
         zmq_setsockopt(c->sock, ZMQ_RCVTIMEO, &c->timeout_ms, sizeof c->timeout_ms) ||
         zmq_setsockopt(c->sock, ZMQ_SNDTIMEO, &c->timeout_ms, sizeof c->timeout_ms) ||
         zmq_connect(c->sock, c->address)) {
@@ -293,6 +308,38 @@ cw_client *cw_connect(const char *address, int timeout_ms, int retries, cw_error
     random_prefix(c->prefix);
     if (open_socket(c, err)) { cw_disconnect(c); return NULL; }
     return c;
+}
+
+int cw_read_key(const char *path, const char *which, char out[CW_KEY_CHARS + 1], cw_error *err) {
+    char line[256], quoted[64];
+    FILE *f = fopen(path, "r");
+    if (!f) return cw_fail(err, "NOT_FOUND", "cannot read key file %s", path);
+    snprintf(quoted, sizeof quoted, "%s = \"", which);
+    int found = 0;
+    while (!found && fgets(line, sizeof line, f)) {
+        const char *at = strstr(line, quoted);
+        if (at && strlen(at + strlen(quoted)) > CW_KEY_CHARS && at[strlen(quoted) + CW_KEY_CHARS] == '"') {
+            memcpy(out, at + strlen(quoted), CW_KEY_CHARS);
+            out[CW_KEY_CHARS] = '\0';
+            found = 1;
+        }
+    }
+    fclose(f);
+    return found ? 0 : cw_fail(err, "INVALID_ARGUMENT", "%s holds no %s", path, which);
+}
+
+int cw_use_curve(cw_client *c, const char *server_key, const char *key_secret_file, cw_error *err) {
+    if (strlen(server_key) == CW_KEY_CHARS && access(server_key, F_OK) != 0)
+        memcpy(c->server_key, server_key, CW_KEY_CHARS + 1);
+    else if (cw_read_key(server_key, "public-key", c->server_key, err))
+        return -1;
+    if (cw_read_key(key_secret_file, "public-key", c->public_key, err) ||
+        cw_read_key(key_secret_file, "secret-key", c->secret_key, err))
+        return -1;
+    c->curve = 1;
+    if (c->sock) zmq_close(c->sock);
+    c->sock = NULL;
+    return open_socket(c, err);
 }
 
 void cw_disconnect(cw_client *c) {

@@ -44,6 +44,14 @@ typedef struct {
 cw_client *cw_connect(const char *address, int timeout_ms, int retries, cw_error *err);
 void cw_disconnect(cw_client *c); /* closes the socket and terminates the context */
 
+/* CURVE (docs/protocol.md, "Security"): `server_key` is the server's public key as its
+ * 40-character z85 text or its server.key file, `key_secret_file` this user's
+ * NAME.key_secret (`cw-server keys new NAME`). Reconnects with the keys; 0 or -1. */
+#define CW_KEY_CHARS 40
+int cw_use_curve(cw_client *c, const char *server_key, const char *key_secret_file, cw_error *err);
+/* The z85 text of `which` ("public-key" or "secret-key") in a ZeroMQ certificate file. */
+int cw_read_key(const char *path, const char *which, char out[CW_KEY_CHARS + 1], cw_error *err);
+
 /* Send {v:1, id, op, session?, body} and wait for the reply. `body` holds one packed
  * msgpack map (NULL: {}); `session` may be NULL. On success fills *reply (free it with
  * cw_reply_free) and returns 0; on an error reply or failure fills *err and returns -1. */

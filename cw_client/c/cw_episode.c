@@ -162,7 +162,8 @@ int main(int argc, char **argv) {
     if (argc < 5 || argc > 6 || !parse_long(argv[3], &offset) || !parse_long(argv[4], &pair) ||
         (argc == 6 && !random_policy && strcmp(argv[5], "zero"))) {
         fprintf(stderr, "usage: %s ADDRESS TASK OFFSET PAIR [zero|random]\n"
-                        "  env: CW_TIMEOUT_MS (30000), CW_RETRIES (3), CW_SEED (1, random policy)\n", argv[0]);
+                        "  env: CW_TIMEOUT_MS (30000), CW_RETRIES (3), CW_SEED (1, random policy),\n"
+                        "       CW_KEY + CW_SERVER_KEY (CURVE: NAME.key_secret, server.key or z85 text)\n", argv[0]);
         return 2;
     }
     cw_error err = {0};
@@ -175,6 +176,8 @@ int main(int argc, char **argv) {
     unsigned long long rng = (unsigned long long)env_long("CW_SEED", 1) * 0x9E3779B97F4A7C15ULL + 1;
     cw_client *c = cw_connect(argv[1], (int)env_long("CW_TIMEOUT_MS", 30000), (int)env_long("CW_RETRIES", 3), &err);
     if (!c) goto out;
+    if (getenv("CW_KEY") && getenv("CW_SERVER_KEY") && cw_use_curve(c, getenv("CW_SERVER_KEY"), getenv("CW_KEY"), &err))
+        goto out;
 
     /* hello {client, protocol} */
     msgpack_packer pk;

@@ -1,6 +1,7 @@
 // ContactWorld protocol v1 client for Node.js (docs/protocol.md): a REQ socket, msgpack
 // frames, Lazy Pirate retries with the same request id, typed errors, checked arrays.
 import { randomBytes } from "node:crypto";
+import { existsSync, readFileSync } from "node:fs";
 import { decode, encode } from "@msgpack/msgpack";
 import { Request } from "zeromq";
 
@@ -48,19 +49,39 @@ function decodeValues(value) {
   return value;
 }
 
+/** The z85 text of `which` ("public-key" or "secret-key") in a ZeroMQ certificate file
+ * (`cw-server keys new NAME` writes NAME.key and NAME.key_secret). */
+export function readKey(path, which) {
+  const found = readFileSync(path, "utf8").match(new RegExp(`${which} = "([^"]{40})"`));
+  if (!found) throw new ProtocolError("INVALID_ARGUMENT", `${path} holds no ${which}`);
+  return found[1];
+}
+
 export class Client {
-  /** @param {string} address e.g. "tcp://127.0.0.1:5555" */
-  constructor(address = "tcp://127.0.0.1:5555", { timeoutMs = 30000, retries = 3 } = {}) {
+  /** @param {string} address e.g. "tcp://127.0.0.1:5555"
+   *  serverKey: the server's public key (z85 text or its server.key file) and clientKey:
+   *  this user's NAME.key_secret file turn on CURVE (docs/protocol.md, "Security"). */
+  constructor(address = "tcp://127.0.0.1:5555", { timeoutMs = 30000, retries = 3, serverKey, clientKey } = {}) {
     this.address = address;
     this.timeoutMs = timeoutMs;
     this.retries = retries;
     this.prefix = randomBytes(8).toString("hex");
     this.counter = 0;
     this.socket = null;
+    this.curve = {};
+    if ((serverKey === undefined) !== (clientKey === undefined)) throw new Error("CURVE needs serverKey and clientKey");
+    if (serverKey !== undefined) {
+      this.curve = {
+        curveServerKey: serverKey.length === 40 && !existsSync(serverKey) ? serverKey : readKey(serverKey, "public-key"),
+        curvePublicKey: readKey(clientKey, "public-key"), curveSecretKey: readKey(clientKey, "secret-key"),
+      };
+    }
   }
 
   connect() {
-    this.socket = new Request({ linger: 0, receiveTimeout: this.timeoutMs });
+    // one routing id for all sockets of this client: without authentication the server keeps
+    // session-less replies per routing id, so a retry on a new socket finds its reply
+    this.socket = new Request({ linger: 0, receiveTimeout: this.timeoutMs, routingId: `cw-${this.prefix}`, ...this.curve });
     this.socket.connect(this.address);
   }
 

@@ -8,7 +8,9 @@ if (!address || !task || offset === undefined || pair === undefined) {
   console.error("usage: node episode.mjs ADDRESS TASK OFFSET PAIR");
   process.exit(2);
 }
-const client = new Client(address, { timeoutMs: Number(process.env.CW_TIMEOUT_MS ?? 30000) });
+const keys = process.env.CW_KEY && process.env.CW_SERVER_KEY
+  ? { serverKey: process.env.CW_SERVER_KEY, clientKey: process.env.CW_KEY } : {};
+const client = new Client(address, { timeoutMs: Number(process.env.CW_TIMEOUT_MS ?? 30000), ...keys });
 let session;
 try {
   const hello = await client.call("hello", { client: "cw-episode-js", protocol: "1.0" });

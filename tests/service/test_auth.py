@@ -6,6 +6,7 @@ Users: alice and bob (plain), root (admin); eve holds a key the server does not 
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -17,6 +18,8 @@ from cw_client.client import Client
 from cw_client.errors import NotFound, ResourceExhausted
 from cw_client.protocol import pack, request
 from cw_server.cli.main import main as server_cli
+from tests.c_client.test_c_client import cw_episode  # noqa: F401 - the built C client, a fixture
+from tests.js_client.test_js_client import run_episode
 from tests.live_server import LiveServer, free_port
 from tests.service.wire import TASK, Episode, Raw, expect_error, new_id, reference_tar, upload, wait_job
 
@@ -239,3 +242,30 @@ def test_cw_reads_them_from_a_config_file(server, keys, monkeypatch, capsys):
         monkeypatch.delenv(name, raising=False)
     monkeypatch.setenv("CW_CONFIG", str(config))
     assert cw(["results"]) == 0
+
+
+# --- the C and Node.js clients take the same keys ----------------------------------------
+
+def curve_env(keys, name: str) -> dict:
+    return {**os.environ, "CW_KEY": str(keys["clients"] / f"{name}.key_secret"),
+            "CW_SERVER_KEY": str(keys["auth"] / "server.key"), "CW_TIMEOUT_MS": "3000", "CW_RETRIES": "0"}
+
+
+def test_the_c_client_plays_an_episode_over_curve(server, keys, cw_episode):
+    played = subprocess.run([str(cw_episode), server.address, TASK, "12", "0", "zero"], capture_output=True,
+                            text=True, timeout=240, env={**curve_env(keys, "alice"), "CW_TIMEOUT_MS": "120000"})
+    assert played.returncode == 0, played.stderr
+    assert "episode record:" in played.stdout
+    refused = subprocess.run([str(cw_episode), server.address, TASK, "12", "0"], capture_output=True, text=True,
+                             timeout=60, env=curve_env(keys, "eve"))
+    assert refused.returncode != 0 and "DEADLINE_EXCEEDED" in refused.stderr
+
+
+@pytest.mark.skipif(shutil.which("node") is None, reason="Node.js is not installed")
+def test_the_node_client_plays_an_episode_over_curve(server, keys):
+    env = {k: v for k, v in curve_env(keys, "alice").items() if k != "CW_TIMEOUT_MS"}
+    played = run_episode(server.address, TASK, "12", "0", **env)
+    assert played.returncode == 0, played.stderr
+    assert json.loads(played.stdout.splitlines()[-1].removeprefix("episode record: "))["steps"] == 15
+    refused = run_episode(server.address, TASK, "12", "0", **curve_env(keys, "eve"))
+    assert refused.returncode != 0 and "DEADLINE_EXCEEDED" in refused.stderr
