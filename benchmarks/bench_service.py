@@ -11,7 +11,10 @@ Every figure is measured in this run, including its baseline:
                   pack/unpack, observations decoded to numpy) to a server subprocess;
     `--steps` timed steps per path, in `--rounds` alternating rounds (the machine is shared,
     so a slow spell hits both paths); steps/s from the total time and from the median step,
-    and the ratio loopback / in-process of each (target >= 0.9). Resets are not timed;
+    and the ratio loopback / in-process of each (target >= 0.9). Resets are not timed.
+    The loopback path is measured twice, against a plain server and against a second one
+    run with `--auth` (CURVE encryption and authentication, keys made for this run), each
+    compared with its own in-process rounds;
   * a per-step cost breakdown for the same observations: packing a step reply (what the
     worker adds), unpacking it (what the client adds), and the rest of the round trip
     (pipe + server loop + ZeroMQ);
@@ -27,6 +30,7 @@ compete with the timed steps). Not pinned: the client, the server loop and the s
 worker are three processes. Run from the repository root:
 
     .venv/bin/python benchmarks/bench_service.py [--steps 300] [--rounds 10] [--repeats 3] [--concurrent-steps 60]
+        [--clients 1 4 8 | --clients]   (no client counts: skip the throughput table)
 """
 from __future__ import annotations
 
@@ -37,6 +41,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse
 import itertools
+import shutil
 import statistics
 import sys
 import tempfile
@@ -48,9 +53,11 @@ import zmq
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from cw_client.keys import client_key_pair, make_curve_client, server_public_key
 from cw_client.modalities import ALL_MODALITIES, POINTCLOUD, tactile_force_field_key
 from cw_client.protocol import pack, reply_ok, request, unpack
 from cw_server.eval.stream import StreamEpisode
+from cw_server.service.auth import new_key_pair
 from cw_server.service.launcher import ServerProcess
 from tests.service.wire import wait_children_idle
 
@@ -63,9 +70,11 @@ _ids = itertools.count()
 class Client:
     """A thin protocol-v1 client: one REQ socket, one session."""
 
-    def __init__(self, address: str, modalities: tuple[str, ...], pair: int = PAIR) -> None:
+    def __init__(self, address: str, modalities: tuple[str, ...], pair: int = PAIR, curve: tuple | None = None) -> None:
         self.socket = zmq.Context.instance().socket(zmq.REQ)
         self.socket.setsockopt(zmq.LINGER, 0)
+        if curve is not None:
+            make_curve_client(self.socket, *curve)
         self.socket.connect(address)
         opened = self.call("open", {"task": TASK, "offset": OFFSET, "pair": pair, "modalities": list(modalities)})
         self.session, self.budget, self.t = opened["session"], opened["budget"], None
@@ -148,7 +157,7 @@ def settle(server: ServerProcess) -> None:
 def compare(server: ServerProcess, modalities: tuple[str, ...], steps: int, rounds: int) -> dict:
     """Both paths in alternating rounds (the machine is shared: slow spells hit both alike)."""
     episode = StreamEpisode(TASK, OFFSET, PAIR, modalities)
-    client = Client(server.address, modalities)
+    client = Client(server.address, modalities, curve=server.curve)
     settle(server)
     per_round = max(1, steps // rounds)
     try:
@@ -214,26 +223,32 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3, help="throughput rounds per client count")
     parser.add_argument("--concurrent-steps", type=int, default=60,
                         help="steps per client per throughput round (at most the budget, 60)")
-    parser.add_argument("--clients", type=int, nargs="+", default=[1, 4, 8])
+    parser.add_argument("--clients", type=int, nargs="*", default=[1, 4, 8])
     args = parser.parse_args()
     if not 0 < args.concurrent_steps <= 60:
         parser.error("--concurrent-steps must be in 1..60 (one episode of offset 48)")
 
     with tempfile.TemporaryDirectory(prefix="bench_service_") as state:
-        server = ServerProcess(Path(state), "--spare-workers", str(max(args.clients)), "--job-threads", "1").start()
+        spares = str(max(args.clients or [1]))
+        server = ServerProcess(Path(state) / "plain", "--spare-workers", spares, "--job-threads", "1").start()
+        secure = curve_server(Path(state) / "curve")
         try:
             settle(server)
-            print(f"task {TASK}, offset {OFFSET}, pair {PAIR}, zero actions; server {server.address}; "
-                  f"{os.cpu_count()} CPUs; {args.steps} steps per path in {args.rounds} alternating rounds")
+            settle(secure)
+            print(f"task {TASK}, offset {OFFSET}, pair {PAIR}, zero actions; servers {server.address} (plain), "
+                  f"{secure.address} (CURVE); {os.cpu_count()} CPUs; {args.steps} steps per path in {args.rounds} "
+                  "alternating rounds")
             print()
-            print("| observations | in-process steps/s | loopback steps/s | loopback / in-process "
+            print("| observations | CURVE | in-process steps/s | loopback steps/s | loopback / in-process "
                   "| median step ms in-process / loopback | ratio of medians |")
-            print("| --- | ---: | ---: | ---: | ---: | ---: |")
+            print("| --- | --- | ---: | ---: | ---: | ---: | ---: |")
             for label, modalities in (("pointcloud + force field (right)", PC_FF), ("all six", ALL_MODALITIES)):
-                r = compare(server, modalities, args.steps, args.rounds)
-                print(f"| {label} | {r['in_process']:.1f} | {r['loopback']:.1f} | "
-                      f"{r['loopback'] / r['in_process']:.3f} | {r['in_process_ms']:.2f} / {r['loopback_ms']:.2f} | "
-                      f"{r['loopback_median'] / r['in_process_median']:.3f} |", flush=True)
+                for security, target in (("off", server), ("on", secure)):
+                    r = compare(target, modalities, args.steps, args.rounds)
+                    print(f"| {label} | {security} | {r['in_process']:.1f} | {r['loopback']:.1f} | "
+                          f"{r['loopback'] / r['in_process']:.3f} | {r['in_process_ms']:.2f} / {r['loopback_ms']:.2f} "
+                          f"| {r['loopback_median'] / r['in_process_median']:.3f} |", flush=True)
+            secure.stop()
             print()
             print("| observations | reply bytes | step ms | pack reply ms | unpack reply ms |")
             print("| --- | ---: | ---: | ---: | ---: |")
@@ -249,9 +264,21 @@ def main() -> None:
                 print(f"| {clients} | {result['total']:.1f} | {result['total'] / clients:.1f} | "
                       f"{', '.join(f'{r:.1f}' for r in result['rounds'])} |", flush=True)
         finally:
+            secure.stop()
             status = server.stop()
             if status != 0:
                 print(f"server exited with status {status}:\n{server.log()[-2000:]}", file=sys.stderr)
+
+
+def curve_server(state: Path) -> ServerProcess:
+    """A second server run with --auth: keys for it and one user, made in `state`."""
+    auth = state / "auth"
+    new_key_pair(auth, "server")
+    public, secret = new_key_pair(state / "client", "bench")
+    (auth / "users").mkdir()
+    shutil.copy(public, auth / "users" / public.name)
+    curve = (server_public_key(auth / "server.key"), client_key_pair(secret))
+    return ServerProcess(state, "--spare-workers", "1", "--job-threads", "1", "--auth", str(auth), curve=curve).start()
 
 
 if __name__ == "__main__":

@@ -11,4 +11,7 @@ ENV PATH=/opt/contactworld/.venv/bin:$PATH
 # it; outside one, cw-server binds 127.0.0.1 only by default.
 EXPOSE 5555
 VOLUME /var/lib/contactworld
-CMD ["cw-server", "serve", "--bind", "tcp://0.0.0.0:5555", "--state-dir", "/var/lib/contactworld"]
+# --insecure: no authentication on that address, so publish the port on loopback only
+# (`-p 127.0.0.1:5555:5555`); to open it to a lab, mount keys and replace --insecure by
+# `--auth /keys` (docs/protocol.md, "Security").
+CMD ["cw-server", "serve", "--bind", "tcp://0.0.0.0:5555", "--insecure", "--state-dir", "/var/lib/contactworld"]

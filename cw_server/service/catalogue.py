@@ -12,6 +12,7 @@ import numpy as np
 from cw_client.errors import InvalidArgument, NotFound
 from cw_client.modalities import ALL_MODALITIES, MODALITY_SPECS, validate_modalities
 from cw_server.data.pairs import BUDGETS, OFFSETS, read_manifest
+from cw_server.service.limits import brief
 from cw_server.tasks.registry import TASKS, make_task
 
 DEFAULT_MODALITIES = ("pointcloud", "tactile_force_field_right")
@@ -32,7 +33,7 @@ def check_modalities(value) -> tuple[str, ...]:
     if value is None:
         return DEFAULT_MODALITIES
     if not isinstance(value, list) or not value or not all(isinstance(k, str) for k in value):
-        raise InvalidArgument(f"modalities must be a non-empty list of observation keys; got {value!r:.200}")
+        raise InvalidArgument(f"modalities must be a non-empty list of observation keys; got {brief(value)}")
     try:
         return validate_modalities(value)
     except ValueError as error:
@@ -58,7 +59,7 @@ class Catalogue:
         if not isinstance(value, str):
             raise InvalidArgument(f"task must be a task id string; got {type(value).__name__}")
         if value not in self.specs:
-            raise NotFound(f"no task {value!r:.100}; known: {sorted(self.specs)}")
+            raise NotFound(f"no task {brief(value)}; known: {sorted(self.specs)}")
         return value
 
     def offsets(self, task: str) -> list[dict]:
@@ -68,10 +69,10 @@ class Catalogue:
     def pair(self, task: str, offset, pair) -> tuple[int, int]:
         """(offset, pair index) checked against the benchmark's counts."""
         if not isinstance(offset, int) or isinstance(offset, bool) or offset not in OFFSETS:
-            raise InvalidArgument(f"offset must be one of {list(OFFSETS)}; got {offset!r:.50}")
+            raise InvalidArgument(f"offset must be one of {list(OFFSETS)}; got {brief(offset)}")
         count = int(self.manifest["tasks"][task]["pairs_per_offset"][str(offset)])
         if not isinstance(pair, int) or isinstance(pair, bool) or not 0 <= pair < count:
-            raise InvalidArgument(f"pair must be an int in [0, {count}); got {pair!r:.50}")
+            raise InvalidArgument(f"pair must be an int in [0, {count}); got {brief(pair)}")
         return offset, pair
 
     def action_spec(self, task: str) -> dict:

@@ -21,6 +21,7 @@ import numpy as np
 
 from cw_client.errors import FailedPrecondition, Internal, InvalidArgument, NotFound, ProtocolError
 from cw_client.protocol import decode_values, pack, reply_error, reply_ok, unpack, unpack_frame
+from cw_server.service.limits import brief
 
 _CONTEXT = multiprocessing.get_context("spawn")
 # A session steps one simulation: thread pools in numpy's BLAS or open3d's OpenMP would only
@@ -129,7 +130,7 @@ def wire_action(value) -> np.ndarray:
             raise InvalidArgument(f"action arrays must be numeric (i, u or f dtype); got {value.dtype.str}")
         return value
     if not isinstance(value, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-        raise InvalidArgument(f"action must be a list of numbers or a numeric array; got {value!r:.80}")
+        raise InvalidArgument(f"action must be a list of numbers or a numeric array; got {brief(value)}")
     return np.asarray(value, dtype=np.float64)
 
 
