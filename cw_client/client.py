@@ -7,6 +7,10 @@ socket that lost its reply can never send again, and the request is sent again w
 retried `open` opens no second session. After `retries` retries the call raises
 DeadlineExceeded. Every `ok: false` reply is raised as its typed exception (errors.py).
 
+With `server_key` and `client_key` the connection is CURVE-encrypted and authenticated
+(docs/protocol.md, "Security"): the server admits only clients whose public key it knows,
+and a wrong key gets no reply at all (so it ends as DeadlineExceeded, not as an error).
+
 Not thread-safe: a REQ socket carries one request at a time; use one Client per thread.
 """
 from __future__ import annotations
@@ -20,6 +24,7 @@ import numpy as np
 import zmq
 
 from cw_client.errors import DeadlineExceeded, InvalidArgument, error_from_wire
+from cw_client.keys import client_key_pair, make_curve_client, server_public_key
 from cw_client.protocol import DEFAULT_ADDRESS, PROTOCOL_VERSION, pack, request, unpack
 
 
@@ -30,16 +35,27 @@ class Client:
     describes it, so the document is the reference for every field."""
 
     def __init__(self, address: str = DEFAULT_ADDRESS, *, timeout_s: float = 30.0, retries: int = 3,
-                 name: str = "cw-client") -> None:
+                 name: str = "cw-client", server_key=None, client_key=None, probe_s: float | None = None) -> None:
+        """`server_key`: the server's public key (z85 text or a .key file); `client_key`:
+        this user's NAME.key_secret file. Both or neither. With `probe_s`, the first call
+        is preceded by a `ping` that must be answered within that many seconds, so that an
+        address where nothing listens (or keys the server refuses) fails fast."""
         if timeout_s <= 0 or retries < 0:
             raise ValueError(f"timeout_s must be > 0 and retries >= 0; got {timeout_s}, {retries}")
+        if (server_key is None) != (client_key is None):
+            raise ValueError("CURVE needs both server_key and client_key")
+        self._curve = (server_public_key(server_key), client_key_pair(client_key)) if server_key is not None else None
         self.address = address
         self.timeout_s = float(timeout_s)
         self.retries = int(retries)
         self.name = name
         # A random prefix keeps ids unique across processes: the server's reply cache is keyed by id.
         self._id_prefix = secrets.token_hex(8)
+        # One routing id for every socket this client opens: without authentication the server
+        # keeps session-less replies per routing id, so a retry on a new socket finds its reply.
+        self._routing_id = b"cw-" + secrets.token_bytes(12)
         self._counter = itertools.count(1)
+        self._probe_s = probe_s
         self._context = zmq.Context.instance()
         self._socket: zmq.Socket | None = None
 
@@ -49,6 +65,9 @@ class Client:
         if self._socket is None:
             sock = self._context.socket(zmq.REQ)
             sock.setsockopt(zmq.LINGER, 0)  # a closed socket must not keep resending a dead request
+            sock.setsockopt(zmq.ROUTING_ID, self._routing_id)
+            if self._curve is not None:
+                make_curve_client(sock, *self._curve)
             sock.connect(self.address)
             self._socket = sock
         return self._socket
@@ -65,6 +84,8 @@ class Client:
     def call(self, op: str, body: dict | None = None, *, session: str | None = None) -> dict:
         """Send one request and return its reply body; raises the reply's typed error, or
         DeadlineExceeded when no reply came after all retries."""
+        if self._probe_s is not None:
+            self._probe()
         request_id = self.next_id()
         frame = pack(request(op, body, request_id=request_id, session=session))
         for _attempt in range(self.retries + 1):
@@ -76,6 +97,20 @@ class Client:
             self._drop_socket()
         raise DeadlineExceeded(f"no reply from {self.address} to {op!r} (id {request_id}) within "
                                f"{self.timeout_s:g} s, {self.retries + 1} attempts")
+
+    def _probe(self) -> None:
+        probe_s, self._probe_s = self._probe_s, None
+        request_id = self.next_id()
+        timeout_s, self.timeout_s = self.timeout_s, probe_s
+        try:
+            reply = self._exchange(pack(request("ping", request_id=request_id)), request_id)
+        finally:
+            self.timeout_s = timeout_s
+        if reply is None:
+            self._drop_socket()
+            self._probe_s = probe_s
+            raise DeadlineExceeded(f"nothing answers at {self.address} within {probe_s:g} s (is the server running"
+                                   f"{'; does it know your key' if self._curve else ''}?)")
 
     def _exchange(self, frame: bytes, request_id: str) -> dict | None:
         """Send FRAME and wait up to timeout_s for the reply to REQUEST_ID; None on timeout.

@@ -45,4 +45,7 @@ VOLUME /var/lib/contactworld
 # Healthy when the server answers a catalogue request (`cw tasks` exits 2 when it does not).
 HEALTHCHECK --interval=30s --timeout=30s --start-period=60s --retries=3 \
     CMD cw tasks --server tcp://127.0.0.1:5555 --timeout 5 > /dev/null || exit 1
-CMD ["cw-server", "serve", "--bind", "tcp://0.0.0.0:5555", "--state-dir", "/var/lib/contactworld"]
+# --insecure: no authentication on that address, so publish the port on loopback only
+# (`-p 127.0.0.1:5555:5555`); to open it to a lab, mount keys and replace --insecure by
+# `--auth /keys` (docs/protocol.md, "Security").
+CMD ["cw-server", "serve", "--bind", "tcp://0.0.0.0:5555", "--insecure", "--state-dir", "/var/lib/contactworld"]
