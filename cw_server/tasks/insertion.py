@@ -4,7 +4,9 @@ The socket is a block of boxes around one rectangular hole per prong (primitive 
 keeps the clearance exact), each hole with a 45-degree lead-in; the plug is a grasped body
 box with its prongs below it. A plug tilted in the grasp is wider than its hole and jams
 on the rim, so the robot has to align before it pushes, as the paper's insertion tasks
-demand.
+demand. That holds at the expert's own pace only with the per-body contact settings of
+`InsertionContact` (solver conditioning, torsional grip, wall friction) and the shallow
+lead-in; measured in benchmarks/bench_insertion.py.
 """
 from __future__ import annotations
 
@@ -22,6 +24,7 @@ GRIP_CLOSED = 1.0
 FINGERTIP_CLEARANCE = 0.0015  # m between the fingertips and the plug body's lower face
 SETTLE_STEPS = 3  # control steps for the fingers to close on the plug before the episode
 LEAD_IN_PLATE = 0.002  # m thickness of the boxes that form each hole's lead-in
+CONTACT_SLACK = 0.00005  # m of wall penetration a seated, centred plug may show (measured < 0.03)
 
 
 @dataclass(frozen=True)
@@ -32,7 +35,7 @@ class InsertionGeometry:
     socket_depth: float
     tip_centres: tuple[tuple[float, float], ...] = ((0.0, 0.0),)  # prong x, y in the plug frame
     wall_thickness: float = 0.006  # m of socket material around the holes
-    chamfer: float = 0.0015  # m of 45-degree lead-in around each hole's mouth
+    chamfer: float = 0.00075  # m of 45-degree lead-in around each hole's mouth
     plug_mass: float = 0.03
 
     @property
@@ -45,6 +48,9 @@ class InsertionGeometry:
         Real receptacles have a chamfered mouth; without one, a plug a fraction of a
         millimetre off-centre lands on the rim instead of sliding in. The lead-in only
         corrects position: a plug tilted in the grasp is still wider than its hole and jams.
+        It is 0.75 mm (1.5 mm in benchmark v1): a deeper mouth lets a tilted prong in further
+        before its far edge meets the rim, where the walls' couple turns it upright in the
+        grasp (benchmarks/RESULTS.md, "Insertion jamming v2").
         """
         hole_x, hole_y = self.hole
         holes = [(cx - hole_x / 2, cx + hole_x / 2, cy - hole_y / 2, cy + hole_y / 2) for cx, cy in self.tip_centres]
@@ -87,6 +93,34 @@ class InsertionGeometry:
 
 
 @dataclass(frozen=True)
+class InsertionContact:
+    """Per-body contact settings of plug and socket; the pads and the global solver settings
+    are shared with every other task and stay as they are.
+
+    `plug_mass` and `plug_inertia` condition the solver. Bullet's 50 Gauss-Seidel iterations
+    do not converge for a 30 g plug (3e-6 kg m^2) squeezed by 40 N pads against a static
+    socket: the grasp let such a plug turn at 0.02 Nm, and 10-80 N of sideways load sank it
+    0.2-2.5 mm into a wall (with 300 iterations: 0.3 Nm held, 0.01 mm). At 0.15 kg and the
+    inertia of a 4-5 cm radius of gyration (a plug with its cable) the same 50 iterations
+    hold 0.3 Nm and 160 N with 0.01 mm; a plug that is always held barely feels the
+    difference. `plug_spinning_friction` (m: twisting torque per newton of normal force;
+    Bullet adds it times the other body's friction) is the torsional grip of the pad patch,
+    which the four corner contacts of a box face alone give only weakly. Friction is
+    combined as a product: pads (1.0) hold the plug with `plug_friction` (0.5: a jammed plug
+    slips along the pads at 40 N instead of loading the walls with 64 N), the socket walls
+    rub it with `plug_friction * socket_friction` (0.4: more wedges a tilted plug harder,
+    but at 0.8 the 45-degree mouth stops centring an off-centre one and the noisy expert
+    failed on half its seeds).
+    """
+
+    plug_friction: float = 0.5
+    socket_friction: float = 0.8  # walls: 0.4 against the plug
+    plug_spinning_friction: float = 0.02
+    plug_mass: float | None = 0.15  # None: the geometry's mass
+    plug_inertia: tuple[float, float, float] | None = (2.7e-4, 3.2e-4, 0.8e-4)  # None: Bullet's, from the boxes
+
+
+@dataclass(frozen=True)
 class InsertionRandomisation:
     socket_nominal: tuple[float, float] = (0.5, 0.0)
     socket_range: float = 0.05  # m, uniform in x and y
@@ -96,17 +130,22 @@ class InsertionRandomisation:
 
 class InsertionTask(Task):
     def __init__(self, spec: TaskSpec, geometry: InsertionGeometry,
-                 randomisation: InsertionRandomisation = InsertionRandomisation()) -> None:
+                 randomisation: InsertionRandomisation = InsertionRandomisation(),
+                 contact: InsertionContact = InsertionContact()) -> None:
         self.spec = spec
         self.geometry = geometry
         self.randomisation = randomisation
+        self.contact = contact
 
     def build_scene(self, client: BulletClient) -> Scene:
-        nominal = self.randomisation.socket_nominal
+        nominal, contact = self.randomisation.socket_nominal, self.contact
         self.socket = create_box_body(client, self.geometry.socket_boxes(), (nominal[0], nominal[1], TABLE_TOP_Z),
-                                      rgba=(0.25, 0.27, 0.3, 1.0), friction=0.3)
+                                      rgba=(0.25, 0.27, 0.3, 1.0), friction=contact.socket_friction)
+        mass = self.geometry.plug_mass if contact.plug_mass is None else contact.plug_mass
         self.plug = create_box_body(client, self.geometry.plug_boxes(), (nominal[0], nominal[1], 0.3),
-                                    mass=self.geometry.plug_mass, rgba=(0.85, 0.85, 0.88, 1.0), friction=0.8)
+                                    mass=mass, rgba=(0.85, 0.85, 0.88, 1.0), friction=contact.plug_friction)
+        conditioning = {} if contact.plug_inertia is None else {"localInertiaDiagonal": list(contact.plug_inertia)}
+        client.changeDynamics(self.plug, -1, spinningFriction=contact.plug_spinning_friction, **conditioning)
         return Scene(object_body=self.plug, posed_bodies=[self.plug, self.socket])
 
     def initialise(self, world: World, rng: np.random.Generator) -> None:
@@ -129,12 +168,14 @@ class InsertionTask(Task):
             world.step(np.zeros(6))
 
     def completed(self, world: World) -> bool:
-        """Seated: the tip within 1 mm of the socket floor and centred within the clearance."""
+        """Seated: the tip within 1 mm of the socket floor and centred within the clearance
+        per side (a prong in its hole can move clearance / 2 either way, plus the contact's
+        penetration)."""
         client, g = world.client, self.geometry
         plug = world.object_pose()
         socket = np.array(client.getBasePositionAndOrientation(self.socket)[0])
         tip_bottom = plug[2] - g.tip_size[2] / 2
-        centred = np.all(np.abs(plug[:2] - socket[:2]) <= g.clearance)
+        centred = np.all(np.abs(plug[:2] - socket[:2]) <= g.clearance / 2 + CONTACT_SLACK)
         return bool(tip_bottom - socket[2] < 0.001 and centred)
 
 

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from cw_server import make_env
+from cw_server.data.experts.insertion import InsertionExpert
 from cw_server.data.rollout import run_expert_episode
 from cw_server.env import ContactWorldEnv
 from cw_server.tasks.insertion import InsertionTask
@@ -49,34 +50,55 @@ def test_the_noisy_expert_seats_the_plug(task_id):
         env.close()
 
 
-def _push_straight_down(tilt_deg: float) -> tuple[float, bool]:
-    """Centre a plug held at a fixed tilt over the hole, push it down without aligning it;
-    return how deep the tip got (m below the socket top) and whether it seated."""
+def _push_at_expert_pace(tilt_deg: float) -> tuple[bool, float]:
+    """Hold an insertion_usb plug at a fixed tilt in the grasp and let the expert, with its
+    alignment step removed, centre it and push it in at its own pace (about 1.5 mm per step,
+    backing off after a stall) for a whole episode; return whether it seated and the
+    deepest plug-into-socket penetration seen after any control step."""
     base = make_task("insertion_usb")
-    randomisation = replace(base.randomisation, plug_rotation_deg=0.0, socket_range=0.0)
-    env = ContactWorldEnv(InsertionTask(base.spec, base.geometry, randomisation), seed=0)
+    randomisation = replace(base.randomisation, plug_rotation_deg=0.0)
+    env = ContactWorldEnv(InsertionTask(base.spec, base.geometry, randomisation, base.contact), seed=0)
     try:
         env.reset()
-        client, plug = env.world.client, env.task.plug
-        pose = env.world.object_pose()
+        client, task = env.world.client, env.task
         tilt = client.getQuaternionFromEuler([0.0, np.deg2rad(tilt_deg), 0.0])
-        client.resetBasePositionAndOrientation(plug, pose[:3].tolist(), tilt)
-        socket = np.array(client.getBasePositionAndOrientation(env.task.socket)[0])
-        for _ in range(45):
-            offset = socket[:2] - env.world.object_pose()[:2]
-            action = np.zeros(6)
-            action[:2] = np.clip(offset / 0.01, -0.2, 0.2)
-            action[2] = -0.2 if np.linalg.norm(offset) < 0.0005 else 0.0
-            env.step(action)
-        tip = env.world.object_pose()[2] - base.geometry.tip_size[2] / 2
-        return base.geometry.socket_depth - tip, env.task.completed(env.world)
+        client.resetBasePositionAndOrientation(task.plug, env.world.object_pose()[:3].tolist(), tilt)
+        for _ in range(2):  # let the pads settle on the turned plug
+            env.step(np.zeros(6))
+        expert = InsertionExpert(task, align=False)
+        expert.reset(env.world, np.random.default_rng(0))
+        deepest = 0.0
+        for _ in range(task.spec.max_episode_steps):
+            env.step(expert.act(env.world))
+            points = client.getClosestPoints(task.plug, task.socket, 0.0)
+            deepest = max([deepest] + [-point[8] for point in points])
+            if task.completed(env.world):
+                return True, deepest
+        return False, deepest
     finally:
         env.close()
 
 
-def test_an_aligned_plug_goes_in_and_a_tilted_one_jams():
-    depth = make_task("insertion_usb").geometry.socket_depth
-    aligned_depth, aligned_seated = _push_straight_down(0.0)
-    tilted_depth, tilted_seated = _push_straight_down(8.0)
-    assert aligned_seated and aligned_depth > 0.9 * depth
-    assert not tilted_seated and tilted_depth < 0.8 * depth
+def test_at_the_expert_pace_an_aligned_plug_seats_and_a_tilted_one_jams_without_sinking_into_the_walls():
+    per_side = make_task("insertion_usb").geometry.clearance / 2
+    aligned_seated, aligned_depth = _push_at_expert_pace(0.0)
+    tilted_seated, tilted_depth = _push_at_expert_pace(8.0)
+    assert aligned_seated and not tilted_seated
+    assert aligned_depth < per_side and tilted_depth < per_side, (aligned_depth, tilted_depth)
+
+
+def test_a_seated_plug_is_centred_within_the_clearance_per_side():
+    env = make_env("insertion_usb")
+    try:
+        run_expert_episode(env, 0, 0.0, env.task.spec.max_episode_steps)
+        task, client = env.task, env.world.client
+        assert task.completed(env.world)
+        socket = client.getBasePositionAndOrientation(task.socket)[0]
+        plug_position, plug_orientation = client.getBasePositionAndOrientation(task.plug)
+        assert abs(plug_position[0] - socket[0]) <= task.geometry.clearance / 2
+        # 0.6 of the clearance off-centre: a prong there would be 0.1 of it inside the wall.
+        shifted = (socket[0] + 0.6 * task.geometry.clearance, *plug_position[1:])
+        client.resetBasePositionAndOrientation(task.plug, shifted, plug_orientation)
+        assert not task.completed(env.world)
+    finally:
+        env.close()

@@ -19,7 +19,7 @@ from cw_server.sim.world import World
 from cw_server.tasks.insertion import InsertionTask
 
 ALIGN_TOLERANCE = np.deg2rad(3.0)  # rad of plug tilt below which the expert translates
-CENTRE_TOLERANCE = 0.0005  # m: the 1.5 mm lead-in and mouth centring take it from here
+CENTRE_TOLERANCE = 0.00025  # m: the 0.75 mm lead-in and mouth centring take it from here
 HOVER = 0.01  # m of the plug tip above the socket top while centring
 SPEED = 0.2  # action units per step: about 2 mm and 10 mrad, a careful teleoperator's pace
 DESCENT = 0.15  # action units per step once centred
@@ -31,9 +31,12 @@ BACK_OFF_STEPS = 4
 
 
 class InsertionExpert:
-    def __init__(self, task: InsertionTask, gain: float = 1.0) -> None:
+    def __init__(self, task: InsertionTask, gain: float = 1.0, align: bool = True) -> None:
         self.task = task
         self.gain = gain  # fraction of the remaining error corrected per step
+        # False: skip the alignment step and push the plug in at whatever tilt it has (the
+        # ablation that measures whether misaligned plugs jam, benchmarks/bench_insertion.py).
+        self.align = align
 
     def reset(self, world: World, rng: np.random.Generator) -> None:
         self._best_depth = np.inf
@@ -46,7 +49,7 @@ class InsertionExpert:
         plug_position, plug_orientation = map(np.array, client.getBasePositionAndOrientation(self.task.plug))
         socket_position = np.array(client.getBasePositionAndOrientation(self.task.socket)[0])
         _, to_upright = client.invertTransform([0, 0, 0], plug_orientation.tolist())
-        rotation = rotation_vector(np.array(to_upright))
+        rotation = rotation_vector(np.array(to_upright)) if self.align else np.zeros(3)
         tip_bottom = plug_position[2] - geometry.tip_size[2] / 2
         socket_top = socket_position[2] + geometry.socket_depth
         offset_xy = socket_position[:2] - plug_position[:2]
