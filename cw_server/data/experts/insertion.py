@@ -27,7 +27,8 @@ MOUTH_DESCENT = 0.05  # action units per step through the lead-in, centring as i
 APPROACH_SLOWDOWN = 0.003  # m above the socket top where the descent slows to MOUTH_DESCENT
 PUSH_LEAD = 0.003  # m the controller target may lead the hand downwards in the hole
 STALL_STEPS = 6  # steps without 0.5 mm of progress in the hole before backing off
-BACK_OFF_STEPS = 4
+BACK_OFF_STEPS = 4  # at least; then on until the tip is clear of the socket (a jam can sit deep)
+MAX_BACK_OFF_STEPS = 15
 
 
 class InsertionExpert:
@@ -54,10 +55,14 @@ class InsertionExpert:
         socket_top = socket_position[2] + geometry.socket_depth
         offset_xy = socket_position[:2] - plug_position[:2]
         action = np.zeros(6)
-        if self._backing_off > 0:  # lift clear of the mouth, then approach afresh
-            self._backing_off -= 1
-            action[2] = SPEED
-            return action
+        if self._backing_off > 0:  # lift clear of the mouth, then align and approach afresh
+            self._backing_off += 1
+            clear = tip_bottom > socket_top and self._backing_off > BACK_OFF_STEPS + 1
+            if clear or self._backing_off > MAX_BACK_OFF_STEPS:
+                self._backing_off = 0
+            else:
+                action[2] = SPEED
+                return action
         if tip_bottom < socket_top:
             in_mouth = tip_bottom > socket_top - geometry.chamfer
             return self._in_hole(world, action, tip_bottom, offset_xy if in_mouth else None)
@@ -89,7 +94,7 @@ class InsertionExpert:
         else:
             self._stalled += 1
         if self._stalled >= STALL_STEPS:
-            self._stalled, self._backing_off, self._best_depth = 0, BACK_OFF_STEPS, np.inf
+            self._stalled, self._backing_off, self._best_depth = 0, 1, np.inf
             self._committed = False
         if mouth_offset is not None:  # the arm is stiff: the lead-in alone cannot centre it
             action[:2] = self.gain * mouth_offset / TRANSLATION_PER_UNIT
