@@ -14,10 +14,12 @@ def _run(args: argparse.Namespace, client: Client) -> int:
     if not results:
         print("no finished jobs")
         return 0
-    print(f"{'job':<18} {'name':<20} {'task':<28} {'sha256':<12} {'success':>8}  finished")
+    print(f"{'job':<18} {'name':<20} {'task':<28} {'sha256':<12} {'success':>8} {'hard':>7}  finished")
     for row in results:
+        hard = row.get("hard_success_rate")  # absent in records of servers before benchmark v2
+        hard_text = "-" if hard is None else f"{100 * hard:.1f}%"
         print(f"{row['job']:<18} {row['name'][:20]:<20} {row['task']:<28} {row['checkpoint_sha256'][:12]:<12} "
-              f"{100 * row['success_rate']:>7.1f}%  {row['finished']}")
+              f"{100 * row['success_rate']:>7.1f}% {hard_text:>7}  {row['finished']}")
     print()
     print(leaderboard_table(leaderboard(results)))
     return 0

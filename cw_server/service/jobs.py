@@ -51,6 +51,7 @@ class Job:
     finished: str | None = None
     message: str | None = None
     success_rate: float | None = None
+    hard_success_rate: float | None = None  # on pairs whose initial errors need skill (tasks.success)
     per_offset: dict | None = None  # offset -> success rate (mean over seeds), for leaderboards
     owner: str | None = None  # the user who submitted it (None without authentication)
     published: bool = False  # listed by `results` for everyone, not only its owner
@@ -207,7 +208,8 @@ class JobQueue:
         done = [j for j in self.jobs.values() if j.state == DONE and (j.published or may_see(caller, j.owner))]
         done.sort(key=lambda j: (j.finished or "", j.id))
         return {"results": [{"job": j.id, "name": j.name, "task": j.task, "checkpoint_sha256": j.checkpoint_sha256,
-                             "success_rate": j.success_rate, "per_offset": j.per_offset, "finished": j.finished,
+                             "success_rate": j.success_rate, "hard_success_rate": j.hard_success_rate,
+                             "per_offset": j.per_offset, "finished": j.finished,
                              "owner": j.owner, "published": j.published}
                             for j in done]}
 
@@ -216,6 +218,7 @@ class JobQueue:
         if state == DONE:
             summary = json.loads((self.folder(job.id) / "metrics_summary.json").read_text())
             job.success_rate = summary["overall"]["success_rate"]["mean"]
+            job.hard_success_rate = summary["overall"]["hard_success_rate"]["mean"]
             job.per_offset = {o: cell["success_rate"]["mean"] for o, cell in summary["per_offset"].items()}
         self._save(job)
 

@@ -10,6 +10,7 @@ import time
 import pytest
 
 from cw_client.cli import main
+from cw_client.client import Client
 from cw_client.metrics import summarise_episodes
 from cw_server.paths import ASSETS_DIR
 from tests.client.fake_server import FakeServer, scripted
@@ -126,7 +127,13 @@ def test_cw_submit_wait_then_status_and_results(live_server, capsys):
     assert "state      done" in status and "1/1 episodes" in status
     assert main(["results", "--server", live_server.address]) == 0
     results = capsys.readouterr().out.splitlines()
-    assert any(line.startswith(job + " ") and "cli-reference" in line for line in results)
+    assert results[0].split()[-3:] == ["success", "hard", "finished"]
+    with Client(live_server.address) as client:  # the hard-pair rate, recomputed from the job's records
+        records = client.job_result(job)["summary"]["episodes"]
+    hard = [r["success"] for r in records if r["hard"]]
+    expected_hard = "-" if not hard else f"{100 * sum(hard) / len(hard):.1f}%"
+    row = next(line for line in results if line.startswith(job + " "))
+    assert "cli-reference" in row and row.split()[5] == expected_hard
     board = results[results.index("") + 1:]
     assert board[0].split()[:3] == ["rank", "name", "tasks"]
     assert any(line.split()[1:3] == ["cli-reference", "1"] for line in board[1:])
