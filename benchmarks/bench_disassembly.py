@@ -65,31 +65,41 @@ V1_MECHANICS = {
 }
 
 
+@dataclass(frozen=True)
 class V1FitTask(disassembly.DisassemblyTask):
     """The v1 fit, as shipped before v2: a free part held by a capped fixed constraint to
     the socket, with an anchor that stays (spike, lid) or ratchets up behind the part (flat),
     updated once per control step and removed past the engagement length."""
 
+    mechanics: V1Mechanics  # type: ignore[assignment]
+
+    def build_scene(self, client: BulletClient) -> V1FitScene:
+        return V1FitScene(client, self)
+
+
+def v1_task(task_id: str) -> V1FitTask:
+    v2 = make_task(task_id)
+    return V1FitTask(v2.spec, v2.geometry, V1_MECHANICS[task_id], v2.randomisation)
+
+
+class V1FitScene(disassembly.DisassemblyScene):
+    """One world of the v1 fit: the part is a free body (link -1), the fit a constraint."""
+
     part_link = -1
 
-    def __init__(self, task_id: str) -> None:
-        v2 = make_task(task_id)
-        super().__init__(v2.spec, v2.geometry, V1_MECHANICS[task_id], v2.randomisation)  # type: ignore[arg-type]
-
-    def build_scene(self, client: BulletClient) -> Scene:
-        g, nominal = self.geometry, self.randomisation.socket_nominal
-        self.client = client
+    def __init__(self, client: BulletClient, task: V1FitTask) -> None:
+        # Not DisassemblyScene.__init__, which builds v2's fit chain: a free part instead.
+        g, nominal = task.geometry, task.randomisation.socket_nominal
+        self.task = task
         self.socket = create_box_body(client, list(g.socket_boxes), (nominal[0], nominal[1], TABLE_TOP_Z),
                                       rgba=disassembly.SOCKET_RGBA, friction=0.5)
         self.part = create_box_body(client, list(g.part_boxes), (nominal[0], nominal[1], TABLE_TOP_Z + g.seat_height),
                                     mass=g.part_mass, rgba=disassembly.PART_RGBA, friction=0.8)
+        Scene.__init__(self, client, object_body=self.part, posed_bodies=[self.part, self.socket])
         self.constraint: int | None = None
         self._engage(g.seat_height)
-        return Scene(object_body=self.part, posed_bodies=[self.part, self.socket],
-                     read_task_state=self._read_state, write_task_state=self._write_state,
-                     before_step=self._update_fit)
 
-    @property
+    @property  # type: ignore[override]
     def engaged(self) -> bool:
         return self.constraint is not None
 
@@ -101,7 +111,7 @@ class V1FitTask(disassembly.DisassemblyTask):
                 parentFramePosition=[0, 0, 0], childFramePosition=[0, 0, anchor_height])
         self.anchor_height = float(anchor_height)
         client.changeConstraint(self.constraint, jointChildPivot=[0, 0, self.anchor_height],
-                                maxForce=self.mechanics.release_force)
+                                maxForce=self.task.mechanics.release_force)
 
     def _release(self) -> None:
         if self.constraint is not None:
@@ -110,26 +120,29 @@ class V1FitTask(disassembly.DisassemblyTask):
 
     def lift(self) -> float:
         part_z = self.client.getBasePositionAndOrientation(self.part)[0][2]
-        return part_z - self.socket_position()[2] - self.geometry.seat_height
+        return part_z - self.socket_position()[2] - self.task.geometry.seat_height
 
     def part_position(self) -> np.ndarray:
         return np.array(self.client.getBasePositionAndOrientation(self.part)[0])
 
-    def _update_fit(self) -> None:
+    def before_substep(self) -> None:
+        """v1 updated its fit once per control step (`before_step`), not per substep."""
+
+    def before_step(self) -> None:
         if self.constraint is None:
             return
-        lift = self.lift()
-        if lift > self.mechanics.engagement_length:
+        lift, mechanics = self.lift(), self.task.mechanics
+        if lift > mechanics.engagement_length:
             self._release()
-        elif self.mechanics.follows_part:
-            anchor = self.geometry.seat_height + lift - V1_FOLLOW_LAG
+        elif mechanics.follows_part:
+            anchor = self.task.geometry.seat_height + lift - V1_FOLLOW_LAG
             if anchor > self.anchor_height:
                 self._engage(anchor)
 
-    def _read_state(self) -> np.ndarray:
+    def read_task_state(self) -> np.ndarray:
         return np.array([1.0 if self.engaged else 0.0, self.anchor_height])
 
-    def _write_state(self, values: np.ndarray) -> None:
+    def write_task_state(self, values: np.ndarray) -> None:
         if float(values[0]) > 0.5:
             self._engage(float(values[1]))
         else:
@@ -146,10 +159,11 @@ def measure(env: ContactWorldEnv, seeds: int, profile_seed: int) -> dict:
     mid_pull = record.state_at(LET_GO_AT * length)
     spring_back = fit_probes.spring_back(env, mid_pull)
     env.reset(options={"state": mid_pull})
-    before = task.lift()
+    scene = env.scene
+    before = scene.lift()
     for _ in range(50):
         env.step(np.r_[np.zeros(6), 1.0])
-    creep = task.lift() - before
+    creep = scene.lift() - before
     completed, lengths = 0, []
     for index in range(seeds):
         episode = run_expert_episode(env, episode_seed(Split.TRAIN, index), EXPERT_NOISE, task.spec.max_episode_steps)
@@ -180,7 +194,7 @@ def main() -> None:
     for task_id in TASKS:
         v2 = make_task(task_id)
         documented = " ".join(f"{force:g} N@{lift * 1e3:g} mm" for lift, force in v2.mechanics.profile)
-        for name, task in (("v1", V1FitTask(task_id)), ("v2", v2)):
+        for name, task in (("v1", v1_task(task_id)), ("v2", v2)):
             env = ContactWorldEnv(task, ())
             try:
                 m = measure(env, args.seeds, args.profile_seed)

@@ -55,13 +55,14 @@ def measure(task_id: str, seeds: int) -> dict:
                 _, _, _, _, info = env.step(np.asarray(expert.act(env.world), dtype=np.float32))
                 extremes = np.maximum(extremes, _extremes(env.world.client))
                 fault_count += "sim_fault" in info
-                if env.task.completed(env.world):
+                if env.scene.completed(env.world):
                     completed += 1
                     break
     finally:
         env.close()
     pairs = load_pairs(task_id).arrays
-    pair_hands = [SimState.derived_poses(v)[1][:3] for v in np.concatenate([pairs["initial_state"], pairs["goal_state"]])]
+    vectors = np.concatenate([pairs["initial_state"], pairs["goal_state"]])
+    pair_hands = [SimState.derived_poses(v)[1][:3] for v in vectors]
     box = env.task.spec.workspace
     every = np.array(hands + pair_hands)
     gap = min(float((every.min(axis=0) - box.low).min()), float((box.high - every.max(axis=0)).min()))

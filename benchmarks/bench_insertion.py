@@ -68,8 +68,8 @@ def variant(task_id: str, version: str, plug_rotation_deg: float | None = None) 
 
 def penetration(env: ContactWorldEnv) -> float:
     """Deepest plug-into-socket overlap (m) in the world's current configuration."""
-    task = env.task
-    points = env.world.client.getClosestPoints(task.plug, task.socket, 0.0)
+    scene = env.scene
+    points = env.world.client.getClosestPoints(scene.plug, scene.socket, 0.0)
     return max([0.0] + [-point[8] for point in points])
 
 
@@ -85,7 +85,7 @@ def push_without_aligning(env: ContactWorldEnv, seed: int) -> tuple[bool, float]
     for _ in range(env.task.spec.max_episode_steps):
         env.step(np.asarray(expert.act(env.world), dtype=np.float32))
         deepest = max(deepest, penetration(env))
-        if env.task.completed(env.world):
+        if env.scene.completed(env.world):
             return True, deepest
     return False, deepest
 

@@ -60,7 +60,7 @@ def _measure(job: tuple[str, str, int]) -> dict:
                 env.step(action)
                 if phase == TWIST:
                     twisting.append(world.pad_forces.copy())
-                if task.completed(world):
+                if world.scene.completed(world):
                     completed += 1
                     lengths.append(step)
                     break
@@ -100,7 +100,8 @@ def main() -> None:
         rows = list(pool.map(_measure, jobs))
         other_rows = list(pool.map(_expert, others))
     print(f"{args.seeds} training seeds per task, expert noise {EXPERT_NOISE}, touch > {TOUCH_FORCE} N")
-    print("| task | gripper | twisting steps | two pads | one pad | mean pad force L / R (N) | expert success | mean length |")
+    print("| task | gripper | twisting steps | two pads | one pad | mean pad force L / R (N) | expert success "
+          "| mean length |")
     print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
     for r in rows:
         print(f"| {r['task']} | {r['version']} | {r['twisting_steps']} | {r['two_pad']:.3f} | {r['one_pad']:.3f} "

@@ -23,7 +23,13 @@ import time
 import numpy as np
 
 from cw_client.modalities import (
-    ALL_MODALITIES, FRONT, POINTCLOUD, WRIST, tactile_depth_key, tactile_force_field_key, tactile_rgb_key,
+    ALL_MODALITIES,
+    FRONT,
+    POINTCLOUD,
+    WRIST,
+    tactile_depth_key,
+    tactile_force_field_key,
+    tactile_rgb_key,
 )
 from cw_server import make_env
 from cw_server.data.experts.insertion import InsertionExpert
@@ -58,7 +64,7 @@ def _physics(config: PhysicsConfig, episodes: int) -> dict[str, float]:
                 start = time.perf_counter()
                 env.step(action)
                 insert_times.append(time.perf_counter() - start)
-                contacts = world.client.getContactPoints(task.plug, task.socket)
+                contacts = world.client.getContactPoints(world.scene.plug, world.scene.socket)
                 if contacts:
                     penetration = max(penetration, -min(c[8] for c in contacts))
                 tip = world.object_pose()[2] - task.geometry.tip_size[2] / 2
@@ -72,7 +78,8 @@ def _physics(config: PhysicsConfig, episodes: int) -> dict[str, float]:
             tilted += int(misaligned)
     finally:
         env.close()
-    return {"jammed": jams, "tilted": tilted, "hold_steps_per_s": 1 / np.median(hold_times), "insert_steps_per_s": 1 / np.median(insert_times),
+    return {"jammed": jams, "tilted": tilted, "hold_steps_per_s": 1 / np.median(hold_times),
+            "insert_steps_per_s": 1 / np.median(insert_times),
             "max_penetration_mm": penetration * 1e3, "max_slip_mm": slip * 1e3, "seated": seated,
             "episodes": episodes}
 
@@ -88,7 +95,7 @@ def _push_without_aligning(env, seed: int) -> tuple[bool, bool]:
     for _ in range(40):
         action = expert.act(world)
         action[3:] = 0.0
-        socket = np.array(world.client.getBasePositionAndOrientation(task.socket)[0])
+        socket = world.scene.socket_position()
         action[:2] = np.clip((socket[:2] - world.object_pose()[:2]) / 0.01, -1, 1)
         action[2] = -0.5 if np.linalg.norm(socket[:2] - world.object_pose()[:2]) < 0.002 else 0.0
         env.step(action)
@@ -133,13 +140,14 @@ def _observations(repeats: int) -> list[tuple[str, float, float | None]]:
         "tactile_depth (1 finger)": (tactile_depth_key("right"),),
         "tactile_rgb+depth (1 finger)": (tactile_depth_key("right"), tactile_rgb_key("right")),
         "tactile_force_field (1 finger)": (tactile_force_field_key("right"),),
-        "pointcloud+force_field (2 fingers)": (POINTCLOUD, tactile_force_field_key("right"), tactile_force_field_key("left")),
+        "pointcloud+force_field (2 fingers)": (POINTCLOUD, tactile_force_field_key("right"),
+                                               tactile_force_field_key("left")),
         "all six (both fingers)": ALL_MODALITIES,
     }
     rows = []
     for name, modalities in sets.items():
         suite = ObservationSuite(modalities, env.task.spec.view)
-        rows.append((name, _time(lambda: suite.observe(world), repeats), baselines.get(name)))
+        rows.append((name, _time(lambda suite=suite: suite.observe(world), repeats), baselines.get(name)))
     rows.append(("bare renders front+wrist+pointcloud camera", sum(baselines.values()), None))
     env.close()
     return rows

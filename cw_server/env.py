@@ -24,14 +24,14 @@ from cw_server.sim.faults import detect_fault
 from cw_server.sim.observations import ObservationSuite
 from cw_server.sim.physics import PhysicsConfig
 from cw_server.sim.state import SimState
-from cw_server.sim.world import World
-from cw_server.tasks.base import Task
+from cw_server.sim.world import DEFAULT_PHYSICS, World
+from cw_server.tasks.base import Task, TaskScene
 from cw_server.tasks.registry import make_task
 from cw_server.tasks.success import pose_errors
 
 
 def _observation_space(modalities: tuple[str, ...]) -> spaces.Dict:
-    boxes = {}
+    boxes: dict[str, spaces.Space] = {}
     for key in modalities:
         spec = MODALITY_SPECS[key]
         if spec.dtype == np.uint8:
@@ -45,15 +45,20 @@ class ContactWorldEnv(gymnasium.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, task: Task, modalities: tuple[str, ...] = (), seed: int | None = None,
-                 physics: PhysicsConfig = PhysicsConfig()) -> None:
-        self.task = task
+                 physics: PhysicsConfig = DEFAULT_PHYSICS) -> None:
+        self.task = task  # immutable: environments may share one task object
         self.suite = ObservationSuite(modalities, task.spec.view)
-        self.world = World(task.build_scene, physics, workspace=task.spec.workspace)
+        self.world: World[TaskScene] = World(task.build_scene, physics, workspace=task.spec.workspace)
         self.observation_space = _observation_space(self.suite.modalities)
         self.action_space = spaces.Box(-1.0, 1.0, (task.spec.action_dim,), np.float32)
         self._first_seed = seed
         self._goal: Any = None
         self._t = 0
+
+    @property
+    def scene(self) -> TaskScene:
+        """This environment's scene (bodies, mechanism state); a new one after every reset."""
+        return self.world.scene
 
     @property
     def modalities(self) -> tuple[str, ...]:
@@ -69,7 +74,7 @@ class ContactWorldEnv(gymnasium.Env):
             self.world.set_state(state)
         else:
             self.world.rebuild()
-            self.task.initialise(self.world, self.np_random)
+            self.world.scene.initialise(self.world, self.np_random)
         self._goal = options.get("goal")
         self._t = 0
         return self.suite.observe(self.world), self._info()
@@ -107,6 +112,6 @@ class ContactWorldEnv(gymnasium.Env):
 
 
 def make_env(task_id: str, modalities: tuple[str, ...] | list[str] = (), seed: int | None = None,
-             physics: PhysicsConfig = PhysicsConfig()) -> ContactWorldEnv:
+             physics: PhysicsConfig = DEFAULT_PHYSICS) -> ContactWorldEnv:
     """Build the Gymnasium environment of a registered task with the given observations."""
     return ContactWorldEnv(make_task(task_id), tuple(modalities), seed=seed, physics=physics)

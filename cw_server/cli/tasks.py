@@ -22,8 +22,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def task_rows() -> list[dict]:
     benchmark = read_manifest()["tasks"]  # a missing manifest is a broken install: say so, never print "-"
     rows = []
-    for task_id, factory in TASKS.items():
-        spec, entry = factory().spec, benchmark.get(task_id, {})
+    for task_id, task in TASKS.items():
+        spec, entry = task.spec, benchmark.get(task_id, {})
         rows.append({
             "task": task_id, "category": spec.category, "action_dim": spec.action_dim,
             "randomisation": spec.randomisation, "max_episode_steps": spec.max_episode_steps,

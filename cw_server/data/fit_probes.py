@@ -10,9 +10,9 @@ sticks again several times per step).
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Callable, Iterator
 
 import numpy as np
 
@@ -29,25 +29,25 @@ SLID = 0.0002  # m of sideways travel that counts as sliding
 def before_each_substep(env: ContactWorldEnv, probe: Callable[[], None]) -> Iterator[None]:
     """Run `probe` before every physics substep (after the previous one), ahead of the
     task's own substep physics, while the block runs."""
-    scene = env.world.scene
+    scene = env.world.scene  # the block must not rebuild the world (no reset inside it)
     task_hook = scene.before_substep
 
     def hook() -> None:
         probe()
         task_hook()
 
-    scene.before_substep = hook
+    scene.before_substep = hook  # type: ignore[method-assign]
     try:
         yield
     finally:
-        scene.before_substep = task_hook
+        scene.before_substep = task_hook  # type: ignore[method-assign]
 
 
 def axial_pull(env: ContactWorldEnv) -> float:
     """Force (N, up positive) along the socket axis that the fingers' contacts exerted on the
     part in the last substep: their normal and friction forces."""
     force = 0.0
-    for cp in env.world.client.getContactPoints(env.world.robot.body, env.task.part):
+    for cp in env.world.client.getContactPoints(env.world.robot.body, env.world.scene.part):
         # getContactPoints(A, B): the normal follows the query order (from B to A), the
         # friction vectors the pair's own order, which for the fingers and the part puts
         # them on the part (a part held still in the air reads its weight: tested).
@@ -56,10 +56,10 @@ def axial_pull(env: ContactWorldEnv) -> float:
 
 
 def axial_velocity(env: ContactWorldEnv) -> float:
-    client, task = env.world.client, env.task
-    if task.part_link < 0:
-        return float(client.getBaseVelocity(task.part)[0][2])
-    return float(client.getLinkState(task.part, task.part_link, computeLinkVelocity=1)[6][2])
+    client, scene = env.world.client, env.world.scene
+    if scene.part_link < 0:
+        return float(client.getBaseVelocity(scene.part)[0][2])
+    return float(client.getLinkState(scene.part, scene.part_link, computeLinkVelocity=1)[6][2])
 
 
 @dataclass
@@ -90,7 +90,7 @@ def record_pull(env: ContactWorldEnv, seed: int, pull_speed: float, beyond: floa
     """Grasp with the clean expert and pull at `pull_speed` (action units, 0.1 = 1 mm per
     step) until the part is `beyond` past the engagement length."""
     env.reset(seed=seed)
-    task = env.task
+    task, scene = env.task, env.world.scene
     expert = DisassemblyExpert(task, dataclasses.replace(SPEEDS[task.spec.task_id], pull=pull_speed))
     expert.reset(env.world, np.random.default_rng(seed))
     weight, dt = task.geometry.part_mass * 9.81, env.world.physics.physics_dt
@@ -101,22 +101,22 @@ def record_pull(env: ContactWorldEnv, seed: int, pull_speed: float, beyond: floa
         nonlocal substep, previous
         velocity = axial_velocity(env)
         if pulling and substep > 0:  # the first substep of a step starts without contacts
-            lifts.append(task.lift())
+            lifts.append(scene.lift())
             pulls.append(axial_pull(env))
             accelerations.append((velocity - previous) / dt)
-            engaged.append(task.engaged)
+            engaged.append(scene.engaged)
         previous, substep = velocity, substep + 1
 
     with before_each_substep(env, sample):
         for _ in range(task.spec.max_episode_steps):
-            state, lift, action = env.get_state(), task.lift(), expert.act(env.world)
+            state, lift, action = env.get_state(), scene.lift(), expert.act(env.world)
             pulling, substep = expert.phase in ("pull", "lift"), 0
             env.step(action)
             if pulling:
                 states.append(state)
                 state_lifts.append(lift)
                 sample()  # after the last substep
-            if task.lift() > task.mechanics.engagement_length + beyond:
+            if scene.lift() > task.mechanics.engagement_length + beyond:
                 break
     return PullRecord(np.array(lifts), np.array(pulls), np.array(accelerations),
                       np.array(engaged), states, np.array(state_lifts), weight, task.geometry.part_mass)
@@ -126,10 +126,11 @@ def spring_back(env: ContactWorldEnv, state: SimState, steps: int = 10) -> float
     """Restore `state` (the part held mid-pull), open the gripper with the hand kept still,
     and return how far (m) the part then moved back towards its seat (negative: it rose)."""
     env.reset(options={"state": state})
-    before = env.task.lift()
+    scene = env.world.scene
+    before = scene.lift()
     for _ in range(steps):
         env.step(HOLD_OPEN)
-    return before - env.task.lift()
+    return before - scene.lift()
 
 
 def sideways_travel(env: ContactWorldEnv, seed: int, force: float, steps: int = 2) -> float:
@@ -138,19 +139,19 @@ def sideways_travel(env: ContactWorldEnv, seed: int, force: float, steps: int = 
     its seat (so the push and the seat's friction make no tipping moment); returns how far
     (m) it slid sideways."""
     env.reset(seed=seed)
-    task, client = env.task, env.world.client
-    seat = task.geometry.socket_top - task.geometry.seat_height  # seat plane, in the part frame
-    start = frame_pose(client, task.part, task.part_link)[:3]
+    geometry, scene, client = env.task.geometry, env.world.scene, env.world.client
+    seat = geometry.socket_top - geometry.seat_height  # seat plane, in the part frame
+    start = frame_pose(client, scene.part, scene.part_link)[:3]
 
     def push() -> None:
-        origin = frame_pose(client, task.part, task.part_link)[:3]
-        client.applyExternalForce(task.part, task.part_link, [0.0, force, 0.0], (origin + [0.0, 0.0, seat]).tolist(),
+        origin = frame_pose(client, scene.part, scene.part_link)[:3]
+        client.applyExternalForce(scene.part, scene.part_link, [0.0, force, 0.0], (origin + [0.0, 0.0, seat]).tolist(),
                                   client.WORLD_FRAME)
 
     with before_each_substep(env, push):
         for _ in range(steps):
             env.step(HOLD_OPEN)
-    return float(np.linalg.norm(frame_pose(client, task.part, task.part_link)[:2] - start[:2]))
+    return float(np.linalg.norm(frame_pose(client, scene.part, scene.part_link)[:2] - start[:2]))
 
 
 def sideways_breakaway(env: ContactWorldEnv, seed: int, forces: np.ndarray) -> float:
@@ -165,9 +166,9 @@ def sideways_breakaway(env: ContactWorldEnv, seed: int, forces: np.ndarray) -> f
 def seat_friction(env: ContactWorldEnv) -> float:
     """Coulomb friction (N) of the part resting on its seat: Bullet combines the two
     bodies' friction coefficients by their product, and the seat carries the weight."""
-    client, task = env.world.client, env.task
-    mu = client.getDynamicsInfo(task.part, task.part_link)[1] * client.getDynamicsInfo(task.socket, -1)[1]
-    return mu * task.geometry.part_mass * 9.81
+    client, scene = env.world.client, env.world.scene
+    mu = client.getDynamicsInfo(scene.part, scene.part_link)[1] * client.getDynamicsInfo(scene.socket, -1)[1]
+    return mu * env.task.geometry.part_mass * 9.81
 
 
 def resisted_span(record: PullRecord) -> float:
@@ -180,7 +181,7 @@ def profile_peaks(record: PullRecord, edges: np.ndarray) -> np.ndarray:
     """Largest `holding` force (N) in each lift bin [edges[i], edges[i+1]) (nan where the
     part never was): the force it took to move the part through that bin."""
     peaks = np.full(len(edges) - 1, np.nan)
-    for i, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
+    for i, (lo, hi) in enumerate(zip(edges[:-1], edges[1:], strict=True)):
         inside = (record.lift >= lo) & (record.lift < hi)
         if inside.any():
             peaks[i] = record.holding[inside].max()

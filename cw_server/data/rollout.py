@@ -7,8 +7,8 @@ them (what datasets and pair files store) replays exactly.
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -34,13 +34,12 @@ class ExpertEpisode:
 def run_expert_episode(env: ContactWorldEnv, seed: int, noise: float, max_steps: int,
                        on_step: Callable[[], None] = lambda: None) -> ExpertEpisode:
     """Roll out the task's noisy expert from `reset(seed=seed)`."""
-    task = env.task
     obs, _ = env.reset(seed=seed)
-    expert = NoisyExpert(make_expert(task), scale=noise)
+    expert = NoisyExpert(make_expert(env.task), scale=noise)
     expert.reset(env.world, np.random.default_rng(seed))
     episode = ExpertEpisode(seed=seed, completed=False, observations={key: [] for key in env.modalities})
     episode.states.append(env.get_state())
-    if task.completed(env.world):
+    if env.scene.completed(env.world):
         return episode  # nothing to demonstrate
     for _ in range(max_steps):
         action = np.asarray(expert.act(env.world), dtype=np.float32)
@@ -50,7 +49,7 @@ def run_expert_episode(env: ContactWorldEnv, seed: int, noise: float, max_steps:
         obs, *_ = env.step(action)
         episode.states.append(env.get_state())
         on_step()
-        if task.completed(env.world):
+        if env.scene.completed(env.world):
             episode.completed = True
             break
     return episode

@@ -1,7 +1,9 @@
 """One simulated world: physics client, table, robot, controller and a task's scene.
 
 The world knows nothing about particular tasks: a `SceneBuilder` (supplied by a task)
-adds the bodies and says which of them move and which one is the manipulated object.
+adds the bodies and returns a `Scene` that says which of them move and which one is the
+manipulated object. Every rebuild makes a new scene, so all per-world task state (body
+ids, a fit's engagement, a thread's target) lives in `world.scene`, never in the task.
 
 Restoring a state rebuilds the world from scratch and writes the state's numbers into it,
 so no contact cache or warm-start data from an earlier rollout can leak in: a restored
@@ -21,8 +23,8 @@ shows 15 N of spurious shear instead of 3 N, an artefact worse than the one it r
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Callable, Protocol
+from collections.abc import Callable
+from typing import Generic, TypeVar
 
 import numpy as np
 from pybullet_utils.bullet_client import BulletClient
@@ -42,25 +44,40 @@ TABLE_TOP_Z = 0.0
 FLOOR_Z = TABLE_TOP_Z - 0.75
 ROOM_HALF_WIDTH = 2.0  # m from the table centre to each wall
 WALL_HEIGHT = 1.0
+DEFAULT_PHYSICS = PhysicsConfig()
 CONTACT_ERP = 0.9  # measured: 0.2 (default) lets a 40 N grasp sink 1-2.5 mm into a box
 
 
-@dataclass
 class Scene:
-    """What a task added to the world."""
+    """What a task added to one world: its bodies, and the task's physics hooks.
 
-    object_body: int  # success is measured on this body's pose
-    posed_bodies: list[int]  # bodies whose pose and velocity are state: free or randomly placed
-    light_color: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    read_task_state: Callable[[], np.ndarray] = field(default=lambda: np.zeros(0))
-    write_task_state: Callable[[np.ndarray], None] = field(default=lambda values: None)
-    before_step: Callable[[], None] = field(default=lambda: None)  # task physics once per control step
-    before_substep: Callable[[], None] = field(default=lambda: None)  # task physics before each physics step
-    object_link: int = -1  # the object is this link of object_body (-1: its base)
+    A task's scene subclasses this and overrides the hooks it needs; the defaults do
+    nothing (no task state, no extra physics)."""
+
+    def __init__(self, client: BulletClient, object_body: int, posed_bodies: list[int],
+                 object_link: int = -1) -> None:
+        self.client = client
+        self.object_body = object_body  # success is measured on this body's pose
+        self.object_link = object_link  # the object is this link of object_body (-1: its base)
+        self.posed_bodies = posed_bodies  # bodies whose pose and velocity are state: free or randomly placed
+        self.light_color: tuple[float, float, float] = (1.0, 1.0, 1.0)
+
+    def read_task_state(self) -> np.ndarray:
+        """Task quantities beyond the posed bodies that the next step depends on."""
+        return np.zeros(0)
+
+    def write_task_state(self, values: np.ndarray) -> None:
+        """Put back what `read_task_state` returned."""
+
+    def before_step(self) -> None:
+        """Task physics once per control step, before the controller acts."""
+
+    def before_substep(self) -> None:
+        """Task physics before each physics substep."""
 
 
-class SceneBuilder(Protocol):
-    def __call__(self, client: BulletClient) -> Scene: ...
+SceneT = TypeVar("SceneT", bound=Scene)
+SceneBuilder = Callable[[BulletClient], SceneT]  # a task's factory of one world's scene
 
 
 def pose_array(position, orientation) -> np.ndarray:
@@ -77,8 +94,8 @@ def room_boxes() -> list[Box]:
     return [Box((width, width, thick), (0.0, 0.0, -thick / 2)), *walls]
 
 
-class World:
-    def __init__(self, build_scene: SceneBuilder, physics: PhysicsConfig = PhysicsConfig(),
+class World(Generic[SceneT]):
+    def __init__(self, build_scene: SceneBuilder[SceneT], physics: PhysicsConfig = DEFAULT_PHYSICS,
                  workspace: Workspace | None = None) -> None:
         self.physics = physics
         self.workspace = workspace  # confines the controller's target (the task's box)
@@ -97,7 +114,7 @@ class World:
         self.room = create_box_body(client, room_boxes(), (0.45, 0.0, FLOOR_Z), rgba=(0.5, 0.5, 0.5, 1.0),
                                     friction=0.6)
         self.robot = Panda(client, gear_force=self.physics.finger_gear_force)
-        self.scene = self._build_scene(client)
+        self.scene: SceneT = self._build_scene(client)
         self.controller = CartesianController(self.robot, self.workspace)
         self._tracked = self._tracked_frames()
         self.motion_reference = self.tracked_poses()
@@ -199,9 +216,9 @@ class World:
 
     def _write_state(self, state: SimState) -> None:
         client, robot = self.client, self.robot
-        for joint, q, qd in zip(robot.movable_joints, state.robot_positions, state.robot_velocities):
+        for joint, q, qd in zip(robot.movable_joints, state.robot_positions, state.robot_velocities, strict=True):
             client.resetJointState(robot.body, joint, float(q), float(qd))
-        for body, pose, velocity in zip(self.scene.posed_bodies, state.body_poses, state.body_velocities):
+        for body, pose, velocity in zip(self.scene.posed_bodies, state.body_poses, state.body_velocities, strict=True):
             client.resetBasePositionAndOrientation(body, pose[:3].tolist(), pose[3:].tolist())
             client.resetBaseVelocity(body, velocity[:3].tolist(), velocity[3:].tolist())
         self.scene.write_task_state(state.task_state)

@@ -1,7 +1,14 @@
-"""What a task is: a spec, a scene and an initial-state distribution. Nothing else.
+"""What a task is: an immutable spec, and a factory of the scene it builds in each world.
 
 Tasks stay a few hooks on purpose (robosuite's lesson): the world, controller and sensors
 are shared, and a task only says what to build and how to randomise it.
+
+A `Task` holds no world state: it is a frozen dataclass (spec, geometry, mechanics,
+randomisation), so one task object can serve any number of worlds at once. Everything that
+belongs to one world (the PyBullet client, body ids, a fit's engagement, a thread's motor
+target) lives in the `TaskScene` that `Task.build_scene` creates anew for every world
+build; the world keeps it as `world.scene`. Before, the task stored those itself, and two
+environments sharing one task interfered (stepping one released the other's fit).
 """
 from __future__ import annotations
 
@@ -35,12 +42,9 @@ class TaskSpec:
     view: TaskView = TaskView()  # front camera framing and point-cloud crop
 
 
-class Task(ABC):
-    spec: TaskSpec
-
-    @abstractmethod
-    def build_scene(self, client: BulletClient) -> Scene:
-        """Create the task's bodies (always in the same order) and describe them."""
+class TaskScene(Scene, ABC):
+    """One world's instance of a task: its bodies, its mechanism state, how an episode
+    starts and when the task is done, and the privileged readings its expert uses."""
 
     @abstractmethod
     def initialise(self, world: World, rng: np.random.Generator) -> None:
@@ -52,6 +56,18 @@ class Task(ABC):
 
         This ends a demonstration; benchmark scoring uses the goal-pose criterion in
         `cw_server.tasks.success` instead."""
+
+
+@dataclass(frozen=True)
+class Task(ABC):
+    """An immutable task: its spec plus whatever configures its scenes (subclass fields)."""
+
+    spec: TaskSpec
+
+    @abstractmethod
+    def build_scene(self, client: BulletClient) -> TaskScene:
+        """Create the task's bodies in `client` (always in the same order) and return a new
+        scene for that world; the task itself is left unchanged."""
 
 
 def hand_down(client: BulletClient, yaw: float = 0.0) -> np.ndarray:

@@ -16,10 +16,11 @@ collision shapes, 1 g links): prismatic along the socket axis, then across it in
 then a spherical joint carrying the part. The chain adds no constraint of its own, so the
 part moves and turns as freely as a loose body: sideways it meets only the socket's walls
 and contact friction. The axial joint has a velocity motor with target speed 0 and
-maximum force F(lift), set before every physics substep (`Scene.before_substep`): Bullet's
-solver then applies whatever force up to F stops the axial motion (stiction) and exactly F
-against it when the pull is larger (sliding), at velocity level with no position target,
-so a part let go mid-pull stays where it is. Past the profile's end the fit is released
+maximum force F(lift), set before every physics substep
+(`DisassemblyScene.before_substep`): Bullet's solver then applies whatever force up to F
+stops the axial motion (stiction) and exactly F against it when the pull is larger
+(sliding), at velocity level with no position target, so a part let go mid-pull stays
+where it is. Past the profile's end the fit is released
 for good: a part dropped back into its socket sits loose.
 
 Where it differs from a real fit. At rest the fit's stiction carries the part's weight
@@ -37,7 +38,9 @@ into its seat (benchmarks/RESULTS.md, "Disassembly fits v2", reproduces it as ba
 The forces lie between the part's weight (< 1 N) and what the 2 x 40 N friction grasp
 holds (it slipped at 35-45 N when measured here, so the spike keeps a margin). Whether the
 fit is engaged and the chain's joint positions and velocities are task state
-(`Scene.read_task_state` / `write_task_state`), so a restored state continues exactly.
+(`DisassemblyScene.read_task_state` / `write_task_state`), so a restored state continues
+exactly. They belong to one world's scene, never to the task: two environments that share
+one task object have two independent fits.
 """
 from __future__ import annotations
 
@@ -48,8 +51,8 @@ from pybullet_utils.bullet_client import BulletClient
 
 from cw_server.sim.frames import frame_pose
 from cw_server.sim.shapes import Box, compound_shapes, create_box_body
-from cw_server.sim.world import TABLE_TOP_Z, Scene, World
-from cw_server.tasks.base import Task, TaskSpec, Workspace, hand_down, start_open_handed
+from cw_server.sim.world import TABLE_TOP_Z, World
+from cw_server.tasks.base import Task, TaskScene, TaskSpec, Workspace, hand_down, start_open_handed
 
 CLEARANCE_HEIGHT = 0.02  # m the part must rise above the socket top to count as removed
 CHAIN_LINK_MASS = 0.001  # kg of each of the 3 invisible links carrying the part (40-80 g)
@@ -93,7 +96,7 @@ class FitMechanics:
 
     def holding_force(self, lift: float) -> float:
         """Largest axial force (N) the fit exerts at this lift (pushed deeper: as seated)."""
-        lifts, forces = zip(*self.profile)
+        lifts, forces = zip(*self.profile, strict=True)
         return float(np.interp(lift, lifts, forces))
 
 
@@ -151,21 +154,24 @@ class DisassemblyRandomisation:
     start_height: float = 0.04  # m of the grasp point (open fingers' centre) above the part's
 
 
+@dataclass(frozen=True)
 class DisassemblyTask(Task):
+    geometry: FitGeometry
+    mechanics: FitMechanics
+    randomisation: DisassemblyRandomisation = DisassemblyRandomisation()
+
+    def build_scene(self, client: BulletClient) -> DisassemblyScene:
+        return DisassemblyScene(client, self)
+
+
+class DisassemblyScene(TaskScene):
+    """The socket, the part on its fit chain and whether the fit still holds, in one world."""
+
     part_link = PART_LINK  # the part is this link of the body `part`
 
-    def __init__(self, spec: TaskSpec, geometry: FitGeometry, mechanics: FitMechanics,
-                 randomisation: DisassemblyRandomisation = DisassemblyRandomisation()) -> None:
-        self.spec = spec
-        self.geometry = geometry
-        self.mechanics = mechanics
-        self.randomisation = randomisation
-
-    # --- scene -----------------------------------------------------------------------------------
-
-    def build_scene(self, client: BulletClient) -> Scene:
-        g, nominal = self.geometry, self.randomisation.socket_nominal
-        self.client = client
+    def __init__(self, client: BulletClient, task: DisassemblyTask) -> None:
+        g, nominal = task.geometry, task.randomisation.socket_nominal
+        self.task = task
         self.socket = create_box_body(client, list(g.socket_boxes), (nominal[0], nominal[1], TABLE_TOP_Z),
                                       rgba=SOCKET_RGBA, friction=0.5)
         collision, visual = compound_shapes(client, list(g.part_boxes), PART_RGBA)
@@ -191,25 +197,26 @@ class DisassemblyTask(Task):
         client.setJointMotorControlMultiDof(self.part, PART_LINK, client.POSITION_CONTROL, targetPosition=[0, 0, 0, 1],
                                             positionGain=0.0, velocityGain=0.0, force=[0.0, 0.0, 0.0])
         self.engaged = True  # the axial motor is set before every substep, from the lift
-        return Scene(object_body=self.part, object_link=PART_LINK, posed_bodies=[self.part, self.socket],
-                     read_task_state=self._read_state, write_task_state=self._write_state,
-                     before_substep=self._apply_fit)
+        super().__init__(client, object_body=self.part, object_link=PART_LINK,
+                         posed_bodies=[self.part, self.socket])
+
+    # --- the fit ---------------------------------------------------------------------------------
 
     def lift(self) -> float:
         """Height (m) of the part above its rest pose in the socket: the axial joint."""
         return float(self.client.getJointState(self.part, AXIAL)[0])
 
-    def _apply_fit(self) -> None:
-        """Before a substep: release the fit once past its engagement, else let the axial
-        motor resist up to the profile's force at this lift."""
-        lift = self.lift()
-        if self.engaged and lift > self.mechanics.engagement_length:
+    def before_substep(self) -> None:
+        """Release the fit once past its engagement, else let the axial motor resist up to
+        the profile's force at this lift."""
+        lift, mechanics = self.lift(), self.task.mechanics
+        if self.engaged and lift > mechanics.engagement_length:
             self.engaged = False
-        force = self.mechanics.holding_force(lift) if self.engaged else 0.0
+        force = mechanics.holding_force(lift) if self.engaged else 0.0
         self.client.setJointMotorControl2(self.part, AXIAL, self.client.VELOCITY_CONTROL, targetVelocity=0.0,
                                           force=force)
 
-    def _read_state(self) -> np.ndarray:
+    def read_task_state(self) -> np.ndarray:
         """[engaged, axial / x / y positions, their velocities, the part's xyzw turn, its
         angular velocity]: everything the fit's next substep depends on."""
         client = self.client
@@ -217,7 +224,7 @@ class DisassemblyTask(Task):
         turn, spin = client.getJointStateMultiDof(self.part, PART_LINK)[:2]
         return np.array([1.0 if self.engaged else 0.0, *(s[0] for s in slides), *(s[1] for s in slides), *turn, *spin])
 
-    def _write_state(self, values: np.ndarray) -> None:
+    def write_task_state(self, values: np.ndarray) -> None:
         values = [float(v) for v in values]
         self.engaged = values[0] > 0.5
         for k, joint in enumerate((AXIAL, ACROSS_X, ACROSS_Y)):
@@ -231,10 +238,10 @@ class DisassemblyTask(Task):
 
     def part_position(self) -> np.ndarray:
         """Origin of the part's frame (the centre of its lowest face)."""
-        return frame_pose(self.client, self.part, PART_LINK)[:3]
+        return frame_pose(self.client, self.part, self.part_link)[:3]
 
     def initialise(self, world: World, rng: np.random.Generator) -> None:
-        r, g, client = self.randomisation, self.geometry, world.client
+        r, g, client = self.task.randomisation, self.task.geometry, world.client
         socket_xy = np.array(r.socket_nominal) + rng.uniform(-r.socket_range, r.socket_range, size=2)
         client.resetBasePositionAndOrientation(self.socket, [*socket_xy, TABLE_TOP_Z], [0, 0, 0, 1])
         client.resetBasePositionAndOrientation(self.part, [*socket_xy, TABLE_TOP_Z + g.seat_height], [0, 0, 0, 1])
@@ -248,7 +255,7 @@ class DisassemblyTask(Task):
         """Removed: the fit released (the part rose past the engagement length) and the
         part's lowest point at least 2 cm above the socket top."""
         part_bottom = self.part_position()[2]  # the part frame is its lowest face
-        clear = part_bottom - (self.socket_position()[2] + self.geometry.socket_top) >= CLEARANCE_HEIGHT
+        clear = part_bottom - (self.socket_position()[2] + self.task.geometry.socket_top) >= CLEARANCE_HEIGHT
         return bool(not self.engaged and clear)
 
 
@@ -258,7 +265,7 @@ def _spec(task_id: str, max_steps: int) -> TaskSpec:
                     workspace=Workspace((0.40, -0.10, 0.0), (0.61, 0.11, 0.15)))
 
 
-def _barbed_spike() -> Task:
+def _barbed_spike() -> DisassemblyTask:
     # A 6 x 6 mm spike, 18 mm long, with a 9 x 9 x 4 mm barb, in an 11 x 11 mm hole.
     geometry = _barbed_geometry(stem=(0.006, 0.006, 0.018), barb=(0.009, 0.009, 0.004), hole=(0.011, 0.011),
                                 mass=0.04)
@@ -266,7 +273,7 @@ def _barbed_spike() -> Task:
     return DisassemblyTask(_spec("disassembly_barbed_spike", 150), geometry, mechanics)
 
 
-def _barbed_flat() -> Task:
+def _barbed_flat() -> DisassemblyTask:
     # A 24 x 3 mm blade, 22 mm long, with a 26 x 4 x 4 mm barb, in a 27 x 6 mm slot.
     geometry = _barbed_geometry(stem=(0.024, 0.003, 0.022), barb=(0.026, 0.004, 0.004), hole=(0.027, 0.006),
                                 mass=0.05)
@@ -274,13 +281,9 @@ def _barbed_flat() -> Task:
     return DisassemblyTask(_spec("disassembly_barbed_flat", 200), geometry, mechanics)
 
 
-def _lidded_loose() -> Task:
+def _lidded_loose() -> DisassemblyTask:
     mechanics = FitMechanics(profile=((0.0, 3.0), (0.003, 3.0), (0.004, 0.0)))
     return DisassemblyTask(_spec("disassembly_lidded_loose", 200), _lid_geometry(), mechanics)
 
 
-FACTORIES = {
-    "disassembly_barbed_spike": _barbed_spike,
-    "disassembly_barbed_flat": _barbed_flat,
-    "disassembly_lidded_loose": _lidded_loose,
-}
+TASKS = (_barbed_spike(), _barbed_flat(), _lidded_loose())

@@ -33,8 +33,8 @@ from pybullet_utils.bullet_client import BulletClient
 
 from cw_server.sim.shapes import Box, create_box_body
 from cw_server.sim.view import TaskView
-from cw_server.sim.world import TABLE_TOP_Z, Scene, World
-from cw_server.tasks.base import Task, TaskSpec, Workspace, hand_down, start_open_handed
+from cw_server.sim.world import TABLE_TOP_Z, World
+from cw_server.tasks.base import Task, TaskScene, TaskSpec, Workspace, hand_down, start_open_handed
 
 RELEASE_GAP = 0.0005  # m: a finger closer to the ball than this still holds it
 
@@ -88,13 +88,23 @@ class SearchGeometry:
         return [self.nominal_x + offset for offset in self.offsets]
 
 
+@dataclass(frozen=True)
 class SearchTask(Task):
-    def __init__(self, spec: TaskSpec, geometry: SearchGeometry = SearchGeometry()) -> None:
-        self.spec = spec
-        self.geometry = geometry
+    geometry: SearchGeometry = SearchGeometry()
 
-    def build_scene(self, client: BulletClient) -> Scene:
-        g = self.geometry
+    def build_scene(self, client: BulletClient) -> SearchScene:
+        return SearchScene(client, self)
+
+    def hand_orientation(self, client: BulletClient) -> np.ndarray:
+        return hand_down(client, np.pi / 2)
+
+
+class SearchScene(TaskScene):
+    """The cover, its seal and the hidden block of one world."""
+
+    def __init__(self, client: BulletClient, task: SearchTask) -> None:
+        g = task.geometry
+        self.task = task
         self.cover = create_box_body(client, _shell(g.cover_size, g.cover_thickness, g.slot),
                                      (g.cover_x, g.y, TABLE_TOP_Z), rgba=(0.3, 0.34, 0.42, 1.0), friction=0.3)
         seal = client.createVisualShape(client.GEOM_BOX, halfExtents=[g.slot[0] / 2, g.slot[1] / 2,
@@ -104,21 +114,18 @@ class SearchTask(Task):
                                            basePosition=[g.cover_x, g.y, g.cover_size[2] - g.cover_thickness / 2])
         self.block = create_box_body(client, [Box(g.block_size)], (g.nominal_x, g.y, g.block_size[2] / 2),
                                      mass=g.block_mass, rgba=(0.9, 0.55, 0.15, 1.0), friction=0.8)
-        return Scene(object_body=self.block, posed_bodies=[self.block])
+        super().__init__(client, object_body=self.block, posed_bodies=[self.block])
 
     def initialise(self, world: World, rng: np.random.Generator) -> None:
-        g, client = self.geometry, world.client
+        g, client = self.task.geometry, world.client
         x = g.nominal_x + g.offsets[int(rng.integers(len(g.offsets)))]
         client.resetBasePositionAndOrientation(self.block, [x, g.y, TABLE_TOP_Z + g.block_size[2] / 2], [0, 0, 0, 1])
         # Fingers open along x (the slot), the hand above the middle of the cover.
-        start_open_handed(world, np.array([g.cover_x, g.y, g.start_height]), hand_down(client, np.pi / 2))
-
-    def hand_orientation(self, client: BulletClient) -> np.ndarray:
-        return hand_down(client, np.pi / 2)
+        start_open_handed(world, np.array([g.cover_x, g.y, g.start_height]), self.task.hand_orientation(client))
 
     def completed(self, world: World) -> bool:
         """The block is out: its bottom above the cover's top."""
-        g = self.geometry
+        g = self.task.geometry
         bottom = world.object_pose()[2] - g.block_size[2] / 2
         return bool(bottom > TABLE_TOP_Z + g.cover_size[2])
 
@@ -158,14 +165,24 @@ NORMAL_LIGHT = Lighting(intensity=(0.75, 1.0))
 DIM_LIGHT = Lighting(intensity=(0.06, 0.15))
 
 
+@dataclass(frozen=True)
 class SortingTask(Task):
-    def __init__(self, spec: TaskSpec, lighting: Lighting, geometry: SortingGeometry = SortingGeometry()) -> None:
-        self.spec = spec
-        self.lighting = lighting
-        self.geometry = geometry
+    lighting: Lighting
+    geometry: SortingGeometry = SortingGeometry()
 
-    def build_scene(self, client: BulletClient) -> Scene:
-        g = self.geometry
+    def build_scene(self, client: BulletClient) -> SortingScene:
+        return SortingScene(client, self)
+
+    def hand_orientation(self, client: BulletClient) -> np.ndarray:
+        return hand_down(client, 0.0)
+
+
+class SortingScene(TaskScene):
+    """The backdrop, the two bins, the ball and this episode's light, in one world."""
+
+    def __init__(self, client: BulletClient, task: SortingTask) -> None:
+        g = task.geometry
+        self.task = task
         # A wall of the room behind the robot, so that the background is lit like the rest.
         create_box_body(client, [Box((0.02, 2.4, 1.0), (0.0, 0.0, 0.35))], (-0.35, 0.0, TABLE_TOP_Z),
                         rgba=(0.55, 0.57, 0.6, 1.0))
@@ -176,31 +193,25 @@ class SortingTask(Task):
                                          friction=0.4)
         self.ball = create_box_body(client, [Box((g.ball_size,) * 3)], (*g.ball_nominal, g.ball_size / 2),
                                     mass=g.ball_mass, rgba=(0.2, 0.35, 0.85, 1.0), friction=0.8)
-        scene = Scene(object_body=self.ball, posed_bodies=[self.ball])
+        super().__init__(client, object_body=self.ball, posed_bodies=[self.ball])
 
-        def read() -> np.ndarray:
-            return np.array(scene.light_color, dtype=float)
+    def read_task_state(self) -> np.ndarray:
+        return np.array(self.light_color, dtype=float)
 
-        def write(values: np.ndarray) -> None:
-            scene.light_color = tuple(float(v) for v in values)
-
-        scene.read_task_state, scene.write_task_state = read, write
-        return scene
+    def write_task_state(self, values: np.ndarray) -> None:
+        self.light_color = tuple(float(v) for v in values)
 
     def initialise(self, world: World, rng: np.random.Generator) -> None:
-        g, client = self.geometry, world.client
+        g, client = self.task.geometry, world.client
         xy = np.array(g.ball_nominal) + rng.uniform(-g.ball_range, g.ball_range, size=2)
         yaw = rng.uniform(-g.ball_yaw_range, g.ball_yaw_range)
         client.resetBasePositionAndOrientation(self.ball, [*xy, TABLE_TOP_Z + g.ball_size / 2],
                                                client.getQuaternionFromEuler([0.0, 0.0, yaw]))
-        world.scene.light_color = self.lighting.sample(rng)
-        start_open_handed(world, np.array(g.start), self.hand_orientation(client))
-
-    def hand_orientation(self, client: BulletClient) -> np.ndarray:
-        return hand_down(client, 0.0)
+        self.light_color = self.task.lighting.sample(rng)
+        start_open_handed(world, np.array(g.start), self.task.hand_orientation(client))
 
     def in_bin(self, world: World) -> bool:
-        g = self.geometry
+        g = self.task.geometry
         ball = world.object_pose()
         inner = np.array(g.bin_inner) / 2
         inside = np.all(np.abs(ball[:2] - np.array(g.target_bin)) < inner)
@@ -221,32 +232,29 @@ class SortingTask(Task):
 SORTING_RANDOMISATION = "ball placement +-0.03 m, yaw +-45 deg + lighting"
 SORTING_WORKSPACE = Workspace((0.40, -0.14, 0.0), (0.61, 0.15, 0.20))
 SEARCH_VIEW = TaskView(centre=(0.495, 0.0, 0.06), half_size=(0.1, 0.075, 0.06))  # the 19 cm cover, the block lifted out
-SORTING_VIEW = TaskView(centre=(0.435, -0.005, 0.065), half_size=(0.12, 0.125, 0.065))  # both bins, the ball carried over
+# Both bins, and the ball carried over them.
+SORTING_VIEW = TaskView(centre=(0.435, -0.005, 0.065), half_size=(0.12, 0.125, 0.065))
 
 
-def _search() -> Task:
+def _search() -> SearchTask:
     spec = TaskSpec("exploration_search", "exploration", action_dim=7, max_episode_steps=200,
                     randomisation="object x-position {0, 0.05} m (hidden under a cover)", paper_demos=108,
                     workspace=Workspace((0.41, -0.06, 0.0), (0.58, 0.06, 0.16)), view=SEARCH_VIEW)
     return SearchTask(spec)
 
 
-def _sorting_normal() -> Task:
+def _sorting_normal() -> SortingTask:
     spec = TaskSpec("exploration_sorting_normal", "exploration", action_dim=7, max_episode_steps=200,
                     randomisation=SORTING_RANDOMISATION + " (normal: intensity 0.75-1.0)", paper_demos=155,
                     workspace=SORTING_WORKSPACE, view=SORTING_VIEW)
     return SortingTask(spec, NORMAL_LIGHT)
 
 
-def _sorting_dim() -> Task:
+def _sorting_dim() -> SortingTask:
     spec = TaskSpec("exploration_sorting_dim", "exploration", action_dim=7, max_episode_steps=250,
                     randomisation=SORTING_RANDOMISATION + " (dim: intensity 0.06-0.15)", paper_demos=151,
                     workspace=SORTING_WORKSPACE, view=SORTING_VIEW)
     return SortingTask(spec, DIM_LIGHT)
 
 
-FACTORIES = {
-    "exploration_search": _search,
-    "exploration_sorting_normal": _sorting_normal,
-    "exploration_sorting_dim": _sorting_dim,
-}
+TASKS = (_search(), _sorting_normal(), _sorting_dim())

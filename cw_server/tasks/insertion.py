@@ -17,8 +17,8 @@ from pybullet_utils.bullet_client import BulletClient
 
 from cw_server.sim.robot import FINGERTIP_BELOW_EE
 from cw_server.sim.shapes import Box, create_box_body
-from cw_server.sim.world import TABLE_TOP_Z, Scene, World
-from cw_server.tasks.base import Task, TaskSpec, Workspace
+from cw_server.sim.world import TABLE_TOP_Z, World
+from cw_server.tasks.base import Task, TaskScene, TaskSpec, Workspace
 
 GRIP_CLOSED = 1.0
 FINGERTIP_CLEARANCE = 0.0015  # m between the fingertips and the plug body's lower face
@@ -128,28 +128,36 @@ class InsertionRandomisation:
     start_height: float = 0.05  # m of the plug tip above the socket top
 
 
+@dataclass(frozen=True)
 class InsertionTask(Task):
-    def __init__(self, spec: TaskSpec, geometry: InsertionGeometry,
-                 randomisation: InsertionRandomisation = InsertionRandomisation(),
-                 contact: InsertionContact = InsertionContact()) -> None:
-        self.spec = spec
-        self.geometry = geometry
-        self.randomisation = randomisation
-        self.contact = contact
+    geometry: InsertionGeometry
+    randomisation: InsertionRandomisation = InsertionRandomisation()
+    contact: InsertionContact = InsertionContact()
 
-    def build_scene(self, client: BulletClient) -> Scene:
-        nominal, contact = self.randomisation.socket_nominal, self.contact
-        self.socket = create_box_body(client, self.geometry.socket_boxes(), (nominal[0], nominal[1], TABLE_TOP_Z),
+    def build_scene(self, client: BulletClient) -> InsertionScene:
+        return InsertionScene(client, self)
+
+
+class InsertionScene(TaskScene):
+    """The socket and the plug of one world."""
+
+    def __init__(self, client: BulletClient, task: InsertionTask) -> None:
+        nominal, contact, geometry = task.randomisation.socket_nominal, task.contact, task.geometry
+        self.task = task
+        self.socket = create_box_body(client, geometry.socket_boxes(), (nominal[0], nominal[1], TABLE_TOP_Z),
                                       rgba=(0.25, 0.27, 0.3, 1.0), friction=contact.socket_friction)
-        mass = self.geometry.plug_mass if contact.plug_mass is None else contact.plug_mass
-        self.plug = create_box_body(client, self.geometry.plug_boxes(), (nominal[0], nominal[1], 0.3),
+        mass = geometry.plug_mass if contact.plug_mass is None else contact.plug_mass
+        self.plug = create_box_body(client, geometry.plug_boxes(), (nominal[0], nominal[1], 0.3),
                                     mass=mass, rgba=(0.85, 0.85, 0.88, 1.0), friction=contact.plug_friction)
         conditioning = {} if contact.plug_inertia is None else {"localInertiaDiagonal": list(contact.plug_inertia)}
         client.changeDynamics(self.plug, -1, spinningFriction=contact.plug_spinning_friction, **conditioning)
-        return Scene(object_body=self.plug, posed_bodies=[self.plug, self.socket])
+        super().__init__(client, object_body=self.plug, posed_bodies=[self.plug, self.socket])
+
+    def socket_position(self) -> np.ndarray:
+        return np.array(self.client.getBasePositionAndOrientation(self.socket)[0])
 
     def initialise(self, world: World, rng: np.random.Generator) -> None:
-        r, g, client = self.randomisation, self.geometry, world.client
+        r, g, client = self.task.randomisation, self.task.geometry, world.client
         socket_xy = np.array(r.socket_nominal) + rng.uniform(-r.socket_range, r.socket_range, size=2)
         plug_rotation = np.deg2rad(rng.uniform(-r.plug_rotation_deg, r.plug_rotation_deg))
         client.resetBasePositionAndOrientation(self.socket, [*socket_xy, TABLE_TOP_Z], [0, 0, 0, 1])
@@ -171,9 +179,9 @@ class InsertionTask(Task):
         """Seated: the tip within 1 mm of the socket floor and centred within the clearance
         per side (a prong in its hole can move clearance / 2 either way, plus the contact's
         penetration)."""
-        client, g = world.client, self.geometry
+        g = self.task.geometry
         plug = world.object_pose()
-        socket = np.array(client.getBasePositionAndOrientation(self.socket)[0])
+        socket = self.socket_position()
         tip_bottom = plug[2] - g.tip_size[2] / 2
         centred = np.all(np.abs(plug[:2] - socket[:2]) <= g.clearance / 2 + CONTACT_SLACK)
         return bool(tip_bottom - socket[2] < 0.001 and centred)
@@ -186,7 +194,7 @@ def _block_with_holes(outer: tuple[float, float, float, float], holes: list[tupl
     box per y interval that no hole covers."""
     xs = sorted({outer[0], outer[1], *(h[0] for h in holes), *(h[1] for h in holes)})
     boxes = []
-    for x0, x1 in zip(xs[:-1], xs[1:]):
+    for x0, x1 in zip(xs[:-1], xs[1:], strict=True):
         covering = sorted((h[2], h[3]) for h in holes if h[0] <= x0 and h[1] >= x1)
         y = outer[2]
         for y0, y1 in covering + [(outer[3], outer[3])]:
@@ -199,22 +207,22 @@ def _block_with_holes(outer: tuple[float, float, float, float], holes: list[tupl
 INSERTION_RANDOMISATION = "plug rotation +-10 deg + socket position +-0.05 m"
 
 
-def _insertion(task_id: str, paper_demos: int, geometry: InsertionGeometry) -> Task:
+def _insertion(task_id: str, paper_demos: int, geometry: InsertionGeometry) -> InsertionTask:
     spec = TaskSpec(task_id, "insertion", action_dim=6, max_episode_steps=150,
                     randomisation=INSERTION_RANDOMISATION, paper_demos=paper_demos,
                     workspace=Workspace((0.40, -0.09, 0.0), (0.61, 0.10, 0.16)))
     return InsertionTask(spec, geometry)
 
 
-FACTORIES = {
+TASKS = (
     # USB-A: 12.0 x 4.5 mm tongue in a 12.6 x 5.1 mm receptacle (0.3 mm per side).
-    "insertion_usb": lambda: _insertion("insertion_usb", 201, InsertionGeometry(
+    _insertion("insertion_usb", 201, InsertionGeometry(
         tip_size=(0.012, 0.0045, 0.012), body_size=(0.016, 0.008, 0.02), clearance=0.0006, socket_depth=0.012)),
     # A 10 mm square peg, 20 mm deep, in a hole 1 mm wider (0.5 mm per side).
-    "insertion_peg": lambda: _insertion("insertion_peg", 153, InsertionGeometry(
+    _insertion("insertion_peg", 153, InsertionGeometry(
         tip_size=(0.010, 0.010, 0.020), body_size=(0.016, 0.012, 0.022), clearance=0.001, socket_depth=0.02)),
     # A two-blade mains plug (NEMA 1 blades, 6.3 x 1.5 mm, 12.7 mm apart) in 0.8 mm wider slots.
-    "insertion_power": lambda: _insertion("insertion_power", 201, InsertionGeometry(
+    _insertion("insertion_power", 201, InsertionGeometry(
         tip_size=(0.0063, 0.0015, 0.016), body_size=(0.03, 0.014, 0.025), clearance=0.0008, socket_depth=0.016,
         tip_centres=((-0.00635, 0.0), (0.00635, 0.0)), plug_mass=0.05)),
-}
+)

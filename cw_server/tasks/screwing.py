@@ -10,8 +10,8 @@ a clockwise turn seen from above and a positive slide is a descent.
   while something applies more than that torque.
 * Thread: a gear constraint between the two joints does not hold under load; instead the
   prismatic joint has a stiff position motor whose target, re-set at the start of every
-  control step (`Scene.before_step`), is `pitch * angle / (2 pi)`. Within a control step
-  the wrist turns at most 0.05 rad, i.e. the target lags by under 0.03 mm.
+  control step (`ScrewingScene.before_step`), is `pitch * angle / (2 pi)`. Within a control
+  step the wrist turns at most 0.05 rad, i.e. the target lags by under 0.03 mm.
 * The part is link `PART_LINK` of the body (`Scene.object_link`): success and the goal
   poses are measured on it. Joint positions, velocities and the slider's motor target are
   the task state.
@@ -34,8 +34,8 @@ from pybullet_utils.bullet_client import BulletClient
 from cw_server.sim.frames import frame_pose
 from cw_server.sim.shapes import Box, box_about_z, compound_shapes
 from cw_server.sim.view import TaskView
-from cw_server.sim.world import TABLE_TOP_Z, Scene, World
-from cw_server.tasks.base import Task, TaskSpec, Workspace, hand_down, start_open_handed
+from cw_server.sim.world import TABLE_TOP_Z, World
+from cw_server.tasks.base import Task, TaskScene, TaskSpec, Workspace, hand_down, start_open_handed
 
 SLIDER_JOINT, PART_LINK = 0, 1  # joint index = index of the link it moves
 THREAD_TOLERANCE = 0.0003  # m between the slide and pitch * angle / (2 pi) in `thread_error`
@@ -60,7 +60,8 @@ def ring(radius: float, width: float, height: float, sides: int, z_center: float
     boxes = []
     for k in range(sides):
         angle = k * 2 * np.pi / sides
-        boxes.append(box_about_z((width, length, height), (radius * np.cos(angle), radius * np.sin(angle), z_center), angle))
+        centre = (radius * np.cos(angle), radius * np.sin(angle), z_center)
+        boxes.append(box_about_z((width, length, height), centre, angle))
     return boxes
 
 
@@ -96,17 +97,34 @@ class ScrewMechanics:
     start_clearance: float = 0.04  # m of the grasp point above its grasp height at the start
 
 
+@dataclass(frozen=True)
 class ScrewingTask(Task):
-    def __init__(self, spec: TaskSpec, geometry: ScrewGeometry, mechanics: ScrewMechanics) -> None:
-        self.spec = spec
-        self.geometry = geometry
-        self.mechanics = mechanics
+    geometry: ScrewGeometry
+    mechanics: ScrewMechanics
 
-    # --- scene -----------------------------------------------------------------------------------
+    def build_scene(self, client: BulletClient) -> ScrewingScene:
+        return ScrewingScene(client, self)
 
-    def build_scene(self, client: BulletClient) -> Scene:
-        g = self.geometry
-        self.client = client
+    def grasp_pose(self, part_angle: float, hand_yaw: float | None = None,
+                   clearance: float = 0.0) -> tuple[np.ndarray, float]:
+        """Grasp point and hand yaw for the part at `part_angle` on the nominal thread (the
+        hand yaw defaults to the start yaw turned with the part)."""
+        g, m = self.geometry, self.mechanics
+        axis = np.array([g.position[0], g.position[1],
+                         TABLE_TOP_Z + g.part_height - m.pitch * part_angle / (2 * np.pi)])
+        yaw = m.start_yaw - part_angle if hand_yaw is None else hand_yaw
+        phi = m.start_yaw - part_angle  # the spoke's radial direction turns with the part
+        point = axis + np.array([g.grasp_radius * np.cos(phi), g.grasp_radius * np.sin(phi),
+                                 g.grasp_height + clearance])
+        return point, yaw
+
+
+class ScrewingScene(TaskScene):
+    """The threaded body of one world and its slider's motor target."""
+
+    def __init__(self, client: BulletClient, task: ScrewingTask) -> None:
+        g = task.geometry
+        self.task = task
         base_collision, base_visual = compound_shapes(client, list(g.base_boxes), BASE_RGBA)
         part_collision, part_visual = compound_shapes(client, list(g.part_boxes), g.rgba)
         down = [0.0, 0.0, -1.0]
@@ -128,28 +146,28 @@ class ScrewingTask(Task):
         # stiction can take more than that out, so the clamp would hide any breakaway.
         client.changeDynamics(self.body, PART_LINK, maxJointVelocity=MAX_PART_SPEED)
         client.setJointMotorControl2(self.body, PART_LINK, client.VELOCITY_CONTROL, targetVelocity=0.0,
-                                     force=self.mechanics.friction_torque)
+                                     force=task.mechanics.friction_torque)
+        super().__init__(client, object_body=self.body, object_link=PART_LINK, posed_bodies=[self.body])
         self.slide_target = 0.0
         self._command_slider()
-        return Scene(object_body=self.body, object_link=PART_LINK, posed_bodies=[self.body],
-                     read_task_state=self._read_state, write_task_state=self._write_state,
-                     before_step=self._follow_thread)
+
+    # --- the thread ------------------------------------------------------------------------------
 
     def _command_slider(self) -> None:
         self.client.setJointMotorControl2(
             self.body, SLIDER_JOINT, self.client.POSITION_CONTROL, targetPosition=self.slide_target,
             targetVelocity=0.0, force=SLIDER_FORCE, positionGain=SLIDER_GAIN, velocityGain=1.0)
 
-    def _follow_thread(self) -> None:
+    def before_step(self) -> None:
         """The thread: drive the slide to pitch * angle / (2 pi) for this control step."""
-        self.slide_target = self.mechanics.pitch * self.angle_of(self.client) / (2 * np.pi)
+        self.slide_target = self.task.mechanics.pitch * self.angle() / (2 * np.pi)
         self._command_slider()
 
-    def _read_state(self) -> np.ndarray:
+    def read_task_state(self) -> np.ndarray:
         slide, part = self.client.getJointStates(self.body, [SLIDER_JOINT, PART_LINK])
         return np.array([slide[0], slide[1], part[0], part[1], self.slide_target])
 
-    def _write_state(self, values: np.ndarray) -> None:
+    def write_task_state(self, values: np.ndarray) -> None:
         slide, slide_velocity, angle, angular_velocity, target = map(float, values)
         self.client.resetJointState(self.body, SLIDER_JOINT, slide, slide_velocity)
         self.client.resetJointState(self.body, PART_LINK, angle, angular_velocity)
@@ -158,54 +176,37 @@ class ScrewingTask(Task):
 
     # --- readings (privileged) -------------------------------------------------------------------
 
-    def angle_of(self, client: BulletClient) -> float:
+    def angle(self) -> float:
         """Part angle (rad, + clockwise from above) since the start."""
-        return float(client.getJointState(self.body, PART_LINK)[0])
+        return float(self.client.getJointState(self.body, PART_LINK)[0])
 
-    def angle(self, world: World) -> float:
-        return self.angle_of(world.client)
-
-    def slide(self, world: World) -> float:
+    def slide(self) -> float:
         """Descent (m) of the part along the thread since the start."""
-        return float(world.client.getJointState(self.body, SLIDER_JOINT)[0])
+        return float(self.client.getJointState(self.body, SLIDER_JOINT)[0])
 
-    def thread_error(self, world: World) -> float:
+    def thread_error(self) -> float:
         """How far (m) the slide is from where the thread puts it for the current angle."""
-        return abs(self.slide(world) - self.mechanics.pitch * self.angle(world) / (2 * np.pi))
+        return abs(self.slide() - self.task.mechanics.pitch * self.angle() / (2 * np.pi))
 
-    def progress(self, world: World) -> float:
+    def progress(self) -> float:
         """Fraction of the target rotation done."""
-        return self.angle(world) / self.mechanics.target_angle
+        return self.angle() / self.task.mechanics.target_angle
 
-    def axis_position(self, world: World) -> np.ndarray:
+    def axis_position(self) -> np.ndarray:
         """World position of the part frame (on the thread axis)."""
-        return frame_pose(world.client, self.body, PART_LINK)[:3]
+        return frame_pose(self.client, self.body, PART_LINK)[:3]
 
     # --- episode ---------------------------------------------------------------------------------
-
-    def grasp_pose(self, world: World, part_angle: float, hand_yaw: float | None = None,
-                   clearance: float = 0.0) -> tuple[np.ndarray, float]:
-        """Grasp point and hand yaw for the part at `part_angle` (the hand yaw defaults to the
-        start yaw turned with the part)."""
-        g, m = self.geometry, self.mechanics
-        axis = np.array([g.position[0], g.position[1],
-                         TABLE_TOP_Z + g.part_height - m.pitch * part_angle / (2 * np.pi)])
-        yaw = m.start_yaw - part_angle if hand_yaw is None else hand_yaw
-        phi = m.start_yaw - part_angle  # the spoke's radial direction turns with the part
-        point = axis + np.array([g.grasp_radius * np.cos(phi), g.grasp_radius * np.sin(phi),
-                                 g.grasp_height + clearance])
-        return point, yaw
 
     def initialise(self, world: World, rng: np.random.Generator) -> None:
         """The hand above the grasp point, open, fingers across the gripped flats (no
         randomisation, as in the paper)."""
-        client, m = world.client, self.mechanics
-        point, yaw = self.grasp_pose(world, 0.0, clearance=m.start_clearance)
-        start_open_handed(world, point, hand_down(client, yaw))
+        point, yaw = self.task.grasp_pose(0.0, clearance=self.task.mechanics.start_clearance)
+        start_open_handed(world, point, hand_down(world.client, yaw))
 
     def completed(self, world: World) -> bool:
         """Turned by the target angle (in the target's sense)."""
-        return bool(self.progress(world) >= 1.0)
+        return bool(self.progress() >= 1.0)
 
 
 # --- the three tasks -----------------------------------------------------------------------------
@@ -216,7 +217,7 @@ GLASS = (0.92, 0.92, 0.85, 1.0)
 RED = (0.75, 0.12, 0.1, 1.0)
 
 
-def _nut() -> Task:
+def _nut() -> ScrewingTask:
     spec = TaskSpec("screwing_nut", "screwing", action_dim=7, max_episode_steps=900, randomisation="none",
                     paper_demos=101, workspace=Workspace((0.43, -0.06, 0.0), (0.57, 0.06, 0.14)))
     # M16 nut: 24 mm across flats, 13 mm high, 2 mm pitch, starting 30 mm up a bolt that
@@ -234,7 +235,7 @@ def _nut() -> Task:
     return ScrewingTask(spec, geometry, mechanics)
 
 
-def _bulb() -> Task:
+def _bulb() -> ScrewingTask:
     spec = TaskSpec("screwing_bulb", "screwing", action_dim=7, max_episode_steps=1000, randomisation="none",
                     paper_demos=100, workspace=Workspace((0.44, -0.06, 0.02), (0.57, 0.06, 0.18)))
     # E26 bulb: an octagonal glass 50 mm across flats and 55 mm high on a 30 mm neck above
@@ -259,7 +260,7 @@ def _bulb() -> Task:
     return ScrewingTask(spec, geometry, mechanics)
 
 
-def _valve() -> Task:
+def _valve() -> ScrewingTask:
     spec = TaskSpec("screwing_valve", "screwing", action_dim=7, max_episode_steps=400, randomisation="none",
                     paper_demos=102, workspace=Workspace((0.44, -0.10, 0.04), (0.60, 0.10, 0.19)),
                     view=TaskView(centre=(0.5, 0.0, 0.07), half_size=(0.1, 0.1, 0.075)))
@@ -282,4 +283,4 @@ def _valve() -> Task:
     return ScrewingTask(spec, geometry, mechanics)
 
 
-FACTORIES = {"screwing_bulb": _bulb, "screwing_nut": _nut, "screwing_valve": _valve}
+TASKS = (_bulb(), _nut(), _valve())

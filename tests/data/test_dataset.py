@@ -11,8 +11,15 @@ import zarr
 from cw_client.modalities import MODALITY_SPECS, POINTCLOUD, WRIST, tactile_force_field_key
 from cw_server import make_env
 from cw_server.data.collector import CollectConfig, collect, write_manifest
-from cw_server.data.dataset import (TARGET_CHUNK_BYTES, ArraySpec, DatasetError, DatasetWriter, chunk_frames,
-                                    dataset_specs, load_dataset)
+from cw_server.data.dataset import (
+    TARGET_CHUNK_BYTES,
+    ArraySpec,
+    DatasetError,
+    DatasetWriter,
+    chunk_frames,
+    dataset_specs,
+    load_dataset,
+)
 from cw_server.sim.state import SimState
 
 TASK = "insertion_usb"
@@ -189,9 +196,9 @@ def test_stored_actions_replayed_from_the_seed_reproduce_the_recording(collected
         for t, action in enumerate(episode["action"]):
             np.testing.assert_array_equal(env.get_state().to_vector(), episode["state"][t], err_msg=f"frame {t}")
             np.testing.assert_array_equal(obs[FORCE], episode[FORCE][t], err_msg=f"frame {t}")
-            assert not env.task.completed(env.world)
+            assert not env.scene.completed(env.world)
             obs, *_ = env.step(action)
-        assert env.task.completed(env.world)  # an episode ends where the expert completed
+        assert env.scene.completed(env.world)  # an episode ends where the expert completed
     finally:
         env.close()
 

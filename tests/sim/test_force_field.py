@@ -87,7 +87,7 @@ def test_the_summed_normal_force_is_the_solver_pad_force(task_id):
     env, obs = _grasp(task_id)
     try:
         truth = _solver_pad_forces(env)
-        for finger, key, force in zip(FINGERS, FIELDS, truth):
+        for finger, key, force in zip(FINGERS, FIELDS, truth, strict=True):
             total = float(obs[key][..., 0].sum())
             assert abs(total - force) <= 0.25 * force, (finger, total, force)
     finally:
@@ -108,14 +108,14 @@ def test_a_pinned_plug_pulled_through_the_grasp_shears_at_the_solver_friction_li
     env = make_env("insertion_usb", modalities=FIELDS, seed=0)
     env.reset()
     try:
-        world, client, plug = env.world, env.world.client, env.task.plug
+        world, client, plug = env.world, env.world.client, env.scene.plug
         pose = world.object_pose()
         pin = client.createConstraint(plug, -1, -1, -1, client.JOINT_FIXED, [0, 0, 0], [0, 0, 0],
                                       pose[:3].tolist(), childFrameOrientation=pose[3:].tolist())
         client.changeConstraint(pin, maxForce=1000)
         obs, *_ = env.step(np.array([0, 0, 1.0, 0, 0, 0], dtype=np.float32))  # 1 cm up: the gel slides
         truth = _solver_pad_forces(env)
-        for finger, key, force in zip(FINGERS, FIELDS, truth):
+        for finger, key, force in zip(FINGERS, FIELDS, truth, strict=True):
             gel = client.getDynamicsInfo(world.robot.body, world.robot.fingers[finger].gel)[1]
             mu = gel * client.getDynamicsInfo(plug, -1)[1]  # Bullet's combined friction
             field = obs[key].astype(float)

@@ -39,7 +39,7 @@ def test_a_tenth_of_the_points_lie_on_the_plug_and_socket_at_reset(pointcloud_en
     env.reset(seed=0)
     world = env.world
     (plug,), counterpart = task_segments(world)
-    assert plug == env.task.plug and counterpart == {env.task.socket}, "segments name the task's own bodies"
+    assert plug == env.scene.plug and counterpart == {env.scene.socket}, "segments name the task's own bodies"
     counts = pointcloud_counts(world, POINTCLOUD_CAMERA, env.suite.front_pose, env.suite.workspace)
     assert counts.total == 1024 and counts.distinct == 1024, "the crop holds more than 1024 points"
     assert counts.object >= 30 and counts.counterpart >= 30

@@ -14,7 +14,7 @@ from tests.conftest import TACTILE, hold
 
 
 def _move_plug_away(env) -> None:
-    env.world.client.resetBasePositionAndOrientation(env.task.plug, [0.2, 0.4, 0.3], [0, 0, 0, 1])
+    env.world.client.resetBasePositionAndOrientation(env.scene.plug, [0.2, 0.4, 0.3], [0, 0, 0, 1])
 
 
 def test_tactile_is_zero_with_nothing_touching_and_nonzero_in_the_grasp(tactile_env):
@@ -41,10 +41,10 @@ def test_geometry_inside_the_gel_without_solver_contact_reads_as_untouched(tacti
     _move_plug_away(env)
     hold(env)  # the fingers close on nothing: the solver reports no pad force
     assert not env.world.pad_forces.any()
-    client.resetBasePositionAndOrientation(env.task.plug, grasped[:3].tolist(), grasped[3:].tolist())
+    client.resetBasePositionAndOrientation(env.scene.plug, grasped[:3].tolist(), grasped[3:].tolist())
     robot = env.world.robot
     for finger in FINGERS:  # the plug now reaches into both gels, but no solver step has run
-        closest = client.getClosestPoints(robot.body, env.task.plug, 0.0, linkIndexA=robot.fingers[finger].gel)
+        closest = client.getClosestPoints(robot.body, env.scene.plug, 0.0, linkIndexA=robot.fingers[finger].gel)
         assert min(c[8] for c in closest) < -1e-4, finger
     obs = env.suite.observe(env.world)
     background = env.suite._sensors["right"].optics.background
@@ -93,7 +93,7 @@ def test_pushing_onto_the_socket_top_shears_along_the_push_and_pulling_flips_it(
     plug, geometry = env.world.object_pose(), env.task.geometry
     # Put the socket so that the plug tip lands on the flat top beside the hole's lead-in.
     beside = geometry.hole[1] / 2 + geometry.chamfer + geometry.tip_size[1] / 2
-    client.resetBasePositionAndOrientation(env.task.socket, [plug[0], plug[1] + beside, 0.0], [0, 0, 0, 1])
+    client.resetBasePositionAndOrientation(env.scene.socket, [plug[0], plug[1] + beside, 0.0], [0, 0, 0, 1])
     down, up = np.array([0, 0, -1.0, 0, 0, 0]), np.array([0, 0, 1.0, 0, 0, 0])
     push = None
     for _ in range(8):
@@ -109,7 +109,7 @@ def test_pushing_onto_the_socket_top_shears_along_the_push_and_pulling_flips_it(
 
     # Pin the plug where it stands (stuck on the socket) and pull the hand the other way.
     pose = env.world.object_pose()
-    pin = client.createConstraint(env.task.plug, -1, -1, -1, client.JOINT_FIXED, [0, 0, 0], [0, 0, 0],
+    pin = client.createConstraint(env.scene.plug, -1, -1, -1, client.JOINT_FIXED, [0, 0, 0], [0, 0, 0],
                                   pose[:3].tolist(), childFrameOrientation=pose[3:].tolist())
     client.changeConstraint(pin, maxForce=1000)
     pull = None

@@ -19,7 +19,7 @@ def test_task_conforms(task_id):
         spec = env.task.spec
         assert spec.task_id == task_id and spec.action_dim == (6 if spec.category == "insertion" else 7)
         obs, info = env.reset()
-        assert not env.task.completed(env.world)
+        assert not env.scene.completed(env.world)
         rng = np.random.default_rng(0)
         actions = rng.uniform(-0.3, 0.3, size=(3, spec.action_dim))
         for action in actions:

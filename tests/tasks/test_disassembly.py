@@ -40,13 +40,13 @@ def test_reset_randomises_the_socket_and_starts_seated_and_open(task_id):
         sockets = []
         for seed in range(4):
             env.reset(seed=seed)
-            task, world = env.task, env.world
-            socket, part = task.socket_position(), task.part_position()
+            task, scene, world = env.task, env.scene, env.world
+            socket, part = scene.socket_position(), scene.part_position()
             sockets.append(socket[:2])
             assert np.all(np.abs(socket[:2] - NOMINAL) <= 0.05)
             np.testing.assert_allclose(part[:2], socket[:2], atol=2e-4)
-            assert abs(task.lift()) < 2e-4
-            assert task.engaged and not task.completed(world)
+            assert abs(scene.lift()) < 2e-4
+            assert scene.engaged and not scene.completed(world)
             assert world.controller.gripper_command == -1.0
             assert world.robot.finger_positions().min() > 0.035  # open
             ee = world.ee_pose()[:3]
@@ -64,11 +64,11 @@ def test_noisy_expert_removes_the_part(task_id):
         for seed in (0, 1):
             episode = run_expert_episode(env, seed, 0.1, env.task.spec.max_episode_steps)
             assert episode.completed, f"seed {seed}: not removed in {episode.steps} steps"
-            assert not env.task.engaged
-            socket_top = env.task.socket_position()[2] + env.task.geometry.socket_top
-            assert env.task.part_position()[2] - socket_top >= 0.02
+            assert not env.scene.engaged
+            socket_top = env.scene.socket_position()[2] + env.task.geometry.socket_top
+            assert env.scene.part_position()[2] - socket_top >= 0.02
             # Held in the hand by friction, not left behind.
-            grasp = env.task.part_position() + [0, 0, env.task.geometry.grasp_height]
+            grasp = env.scene.part_position() + [0, 0, env.task.geometry.grasp_height]
             assert np.linalg.norm(grasp - env.world.ee_pose()[:3]) < 0.01
     finally:
         env.close()
@@ -83,7 +83,7 @@ def test_the_pull_along_the_axis_follows_the_documented_profile(pull_profiles, t
     # last sixth holds the release ramp, which a 1 mm/step pull samples too coarsely.
     edges = np.linspace(0.0, mechanics.engagement_length, 7)
     documented = np.array([max(mechanics.holding_force(lo), mechanics.holding_force(hi))
-                           for lo, hi in zip(edges[:-1], edges[1:])]) + record.weight
+                           for lo, hi in zip(edges[:-1], edges[1:], strict=True)]) + record.weight
     # Peaks overshoot the limit where the pull sticks and slips: the flat barb's long sliding
     # fit measured up to 1.25x in one sixth (the fingers' grip holds, then the part breaks
     # away and has to be caught), the spike and the lid at most 1.04x.
@@ -111,7 +111,7 @@ def test_a_part_let_go_mid_pull_stays_where_it_is(pull_profiles, task_id):
     state = record.state_at(0.6 * env.task.mechanics.engagement_length)
     moved_back = fit_probes.spring_back(env, state)
     assert abs(moved_back) < 5e-5, f"moved back {moved_back * 1e3:.3f} mm after letting go"
-    assert env.task.engaged
+    assert env.scene.engaged
 
 
 @pytest.mark.parametrize("task_id", TASKS)
@@ -120,14 +120,14 @@ def test_a_released_part_never_returns_into_the_fit(pull_profiles, task_id):
     length = env.task.mechanics.engagement_length
     state = record.state_at(length + 0.003)
     env.reset(options={"state": state})
-    assert not env.task.engaged and env.task.lift() > length
+    assert not env.scene.engaged and env.scene.lift() > length
     # Let go: nothing holds it, so it drops back into its socket and sits there loose.
     for _ in range(10):
         env.step(fit_probes.HOLD_OPEN)
-        assert not env.task.engaged
-    assert env.task.lift() < 0.0005
+        assert not env.scene.engaged
+    assert env.scene.lift() < 0.0005
     env.reset(options={"state": env.get_state()})
-    assert not env.task.engaged
+    assert not env.scene.engaged
 
 
 @pytest.mark.parametrize("task_id", TASKS)
@@ -152,7 +152,7 @@ def _replay(env, state, actions):
     for action in actions:
         env.step(action)
         vectors.append(env.get_state().to_vector())
-        engaged.append(env.task.engaged)
+        engaged.append(env.scene.engaged)
     return np.array(vectors), engaged
 
 
@@ -178,6 +178,6 @@ def test_a_restored_mid_release_state_replays_bit_identically(task_id):
             assert engaged[0] and not engaged[-1]
             released = env.get_state()
             env.reset(options={"state": released})
-            assert not env.task.engaged
+            assert not env.scene.engaged
     finally:
         env.close()

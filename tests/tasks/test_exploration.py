@@ -25,7 +25,7 @@ def _run_expert(env, agent, max_steps: int | None = None) -> int | None:
     """Steps until the task is completed (its count) or None."""
     for t in range(max_steps or env.task.spec.max_episode_steps):
         env.step(agent.act(env.world))
-        if env.task.completed(env.world):
+        if env.scene.completed(env.world):
             return t + 1
     return None
 
@@ -37,7 +37,7 @@ def test_search_hides_the_block_at_one_of_two_x_positions():
         for seed in range(6):
             env.reset(seed=seed)
             xs.add(round(float(env.world.object_pose()[0]), 3))
-            assert not env.task.completed(env.world)
+            assert not env.scene.completed(env.world)
             np.testing.assert_allclose(env.world.robot.finger_positions(), 0.04, atol=2e-3)  # open
         nominal = env.task.geometry.nominal_x
         assert xs == {round(nominal, 3), round(nominal + 0.05, 3)}
@@ -54,7 +54,7 @@ def test_sorting_randomises_placement_and_dims_the_light():
             poses, lights[task_id] = [], []
             for seed in range(4):
                 env.reset(seed=seed)
-                assert not env.task.completed(env.world)
+                assert not env.scene.completed(env.world)
                 poses.append(env.world.object_pose())
                 lights[task_id].append(env.world.scene.light_color)
                 np.testing.assert_array_equal(env.get_state().task_state, env.world.scene.light_color)
@@ -99,10 +99,10 @@ def test_the_hidden_block_is_invisible_to_the_cameras_but_felt_by_the_gel():
         # the grasp, and so does an empty cover.
         for key in (FRONT, WRIST):
             np.testing.assert_array_equal(far[key], near[key])
-        client.resetBasePositionAndOrientation(env.task.block, [0.3, 0.3, 0.0125], [0, 0, 0, 1])
+        client.resetBasePositionAndOrientation(env.scene.block, [0.3, 0.3, 0.0125], [0, 0, 0, 1])
         empty = env.suite.observe(env.world)
         for x in env.task.geometry.candidates():
-            client.resetBasePositionAndOrientation(env.task.block, [x, 0.0, 0.0125], [0, 0, 0, 1])
+            client.resetBasePositionAndOrientation(env.scene.block, [x, 0.0, 0.0125], [0, 0, 0, 1])
             seen = env.suite.observe(env.world)
             for key in (FRONT, WRIST):
                 np.testing.assert_array_equal(seen[key], empty[key])

@@ -27,10 +27,10 @@ def test_reset_randomises_socket_position_and_plug_rotation_within_the_paper_ran
         sockets, tilts = [], []
         for seed in range(4):
             env.reset(seed=seed)
-            socket = np.array(env.world.client.getBasePositionAndOrientation(env.task.socket)[0])
+            socket = np.array(env.world.client.getBasePositionAndOrientation(env.scene.socket)[0])
             sockets.append(socket[:2] - env.task.randomisation.socket_nominal)
             tilts.append(_tilt_deg(env.world.object_pose()))
-            assert not env.task.completed(env.world)
+            assert not env.scene.completed(env.world)
             assert env.action_space.shape == (6,)
         sockets = np.array(sockets)
         assert np.abs(sockets).max() <= 0.05 and np.ptp(sockets, axis=0).min() > 0.005
@@ -45,7 +45,7 @@ def test_the_noisy_expert_seats_the_plug(task_id):
     try:
         for seed in (0, 1):
             episode = run_expert_episode(env, seed, 0.1, env.task.spec.max_episode_steps)
-            assert episode.completed and env.task.completed(env.world), f"seed {seed}"
+            assert episode.completed and env.scene.completed(env.world), f"seed {seed}"
     finally:
         env.close()
 
@@ -60,9 +60,9 @@ def _push_at_expert_pace(tilt_deg: float) -> tuple[bool, float]:
     env = ContactWorldEnv(InsertionTask(base.spec, base.geometry, randomisation, base.contact), seed=0)
     try:
         env.reset()
-        client, task = env.world.client, env.task
+        client, task, scene = env.world.client, env.task, env.scene
         tilt = client.getQuaternionFromEuler([0.0, np.deg2rad(tilt_deg), 0.0])
-        client.resetBasePositionAndOrientation(task.plug, env.world.object_pose()[:3].tolist(), tilt)
+        client.resetBasePositionAndOrientation(scene.plug, env.world.object_pose()[:3].tolist(), tilt)
         for _ in range(2):  # let the pads settle on the turned plug
             env.step(np.zeros(6))
         expert = InsertionExpert(task, align=False)
@@ -70,9 +70,9 @@ def _push_at_expert_pace(tilt_deg: float) -> tuple[bool, float]:
         deepest = 0.0
         for _ in range(task.spec.max_episode_steps):
             env.step(expert.act(env.world))
-            points = client.getClosestPoints(task.plug, task.socket, 0.0)
+            points = client.getClosestPoints(scene.plug, scene.socket, 0.0)
             deepest = max([deepest] + [-point[8] for point in points])
-            if task.completed(env.world):
+            if scene.completed(env.world):
                 return True, deepest
         return False, deepest
     finally:
@@ -91,14 +91,14 @@ def test_a_seated_plug_is_centred_within_the_clearance_per_side():
     env = make_env("insertion_usb")
     try:
         run_expert_episode(env, 0, 0.0, env.task.spec.max_episode_steps)
-        task, client = env.task, env.world.client
-        assert task.completed(env.world)
-        socket = client.getBasePositionAndOrientation(task.socket)[0]
-        plug_position, plug_orientation = client.getBasePositionAndOrientation(task.plug)
+        task, scene, client = env.task, env.scene, env.world.client
+        assert scene.completed(env.world)
+        socket = client.getBasePositionAndOrientation(scene.socket)[0]
+        plug_position, plug_orientation = client.getBasePositionAndOrientation(scene.plug)
         assert abs(plug_position[0] - socket[0]) <= task.geometry.clearance / 2
         # 0.6 of the clearance off-centre: a prong there would be 0.1 of it inside the wall.
         shifted = (socket[0] + 0.6 * task.geometry.clearance, *plug_position[1:])
-        client.resetBasePositionAndOrientation(task.plug, shifted, plug_orientation)
-        assert not task.completed(env.world)
+        client.resetBasePositionAndOrientation(scene.plug, shifted, plug_orientation)
+        assert not scene.completed(env.world)
     finally:
         env.close()

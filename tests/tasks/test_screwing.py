@@ -28,7 +28,7 @@ def rollouts():
         env = make_env(task_id, seed=SEED)
         try:
             env.reset()
-            world, task = env.world, env.task
+            world, task, scene = env.world, env.task, env.scene
             expert = make_expert(task)
             noisy = NoisyExpert(expert, scale=0.1)
             noisy.reset(world, np.random.default_rng(SEED))
@@ -36,16 +36,16 @@ def rollouts():
             for _ in range(task.spec.max_episode_steps):
                 action = noisy.act(world)
                 if (record["snapshot"] is None and expert.phase == experts.TWIST
-                        and abs(task.progress(world)) > 0.1):
+                        and abs(scene.progress()) > 0.1):
                     record["snapshot"] = (env.get_state(), len(record["actions"]))
                 record["phase"].append(expert.phase)
                 record["actions"].append(action)
                 env.step(action)
-                record["angle"].append(task.angle(world))
-                record["slide"].append(task.slide(world))
-                if task.completed(world):
+                record["angle"].append(scene.angle())
+                record["slide"].append(scene.slide())
+                if scene.completed(world):
                     break
-            record["completed"] = task.completed(world)
+            record["completed"] = scene.completed(world)
             results[task_id] = {k: (np.array(v) if k in ("angle", "slide", "phase", "actions") else v)
                                 for k, v in record.items()}
         finally:
@@ -58,13 +58,13 @@ def test_builds_resets_and_starts_incomplete(task_id):
     env = make_env(task_id, seed=SEED)
     try:
         env.reset()
-        world, task = env.world, env.task
+        world, task, scene = env.world, env.task, env.scene
         assert task.spec.category == "screwing" and task.spec.action_dim == 7
         assert env.action_space.shape == (7,)
-        assert not task.completed(world)
-        assert task.angle(world) == pytest.approx(0.0, abs=1e-6)
+        assert not scene.completed(world)
+        assert scene.angle() == pytest.approx(0.0, abs=1e-6)
         # the object pose is the turning part (a link), the hand starts open above it
-        part = np.array(world.client.getLinkState(task.body, PART_LINK)[0])
+        part = np.array(world.client.getLinkState(scene.body, PART_LINK)[0])
         np.testing.assert_allclose(world.object_pose()[:3], part)
         assert world.controller.gripper_command == -1.0
         assert world.ee_pose()[2] > part[2]
@@ -144,16 +144,16 @@ def test_friction_torque_holds_and_breaks_away(task_id):
     env = make_env(task_id, seed=SEED)
     try:
         env.reset()
-        world, task = env.world, env.task
+        world, task, scene = env.world, env.task, env.scene
         client, friction = world.client, task.mechanics.friction_torque
         sense = 1.0 if task.mechanics.target_angle > 0 else -1.0
 
         def twist(torque: float, substeps: int) -> float:
-            start = task.angle(world)
+            start = scene.angle()
             for _ in range(substeps):  # torque about the joint axis (-z)
-                client.applyExternalTorque(task.body, PART_LINK, [0.0, 0.0, -sense * torque], client.WORLD_FRAME)
+                client.applyExternalTorque(scene.body, PART_LINK, [0.0, 0.0, -sense * torque], client.WORLD_FRAME)
                 client.stepSimulation()
-            return (task.angle(world) - start) * sense
+            return (scene.angle() - start) * sense
 
         assert abs(twist(0.8 * friction, 96)) < 1e-6  # below the stiction: it stays put
         assert twist(1.5 * friction, 1) > 0.0  # above it: it turns

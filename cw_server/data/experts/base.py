@@ -1,8 +1,10 @@
 """What a scripted expert is, and the teleoperation-like noise every demonstration gets.
 
-Experts read privileged simulator state (poses of parts, joint angles) through the task
-object and return clean actions; `NoisyExpert` adds smooth, bounded noise so that
-demonstrations vary the way a SpaceMouse operator's do, without changing their intent.
+Experts are built from the task (its immutable geometry and mechanics) and read privileged
+simulator state (poses of parts, joint angles) from the world's scene, `world.scene`, at
+every step (a restore rebuilds the world and with it the scene); they return clean
+actions. `NoisyExpert` adds smooth, bounded noise so that demonstrations vary the way a
+SpaceMouse operator's do, without changing their intent.
 """
 from __future__ import annotations
 

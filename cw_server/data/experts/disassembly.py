@@ -82,9 +82,9 @@ class DisassemblyExpert:
         return np.concatenate([step, rotation])
 
     def act(self, world: World) -> np.ndarray:
-        task, speeds = self.task, self.speeds
+        task, speeds, scene = self.task, self.speeds, world.scene
         ee = world.robot.ee_pose()[0]
-        grasp = task.part_position() + [0.0, 0.0, task.geometry.grasp_height]
+        grasp = scene.part_position() + [0.0, 0.0, task.geometry.grasp_height]
         offset = grasp - ee
         if self.phase in ("pull", "lift") and np.linalg.norm(offset) > LOST_DISTANCE:
             self.phase = "regrasp"  # the part slipped out: open, back off upwards, start over
@@ -111,15 +111,15 @@ class DisassemblyExpert:
             if self._wait >= speeds.grasp_steps:
                 self.phase = "pull"
             return np.r_[self._move(world, held, speeds.descend), CLOSED]
-        socket_top = task.socket_position()[2] + task.geometry.socket_top
+        socket_top = scene.socket_position()[2] + task.geometry.socket_top
         if self.phase == "pull":
             # Keep pulling steadily through the fit's resistance.
             action = self._move(world, held, speeds.approach, climb=speeds.pull)
-            if task.lift() > task.mechanics.engagement_length + 0.002:
+            if scene.lift() > task.mechanics.engagement_length + 0.002:
                 self.phase = "lift"
             return np.r_[action, CLOSED]
         # lift: bring the part's bottom clear of the socket top, then hold it there.
-        rise = socket_top + CLEARANCE_HEIGHT + LIFT_MARGIN - task.part_position()[2]
+        rise = socket_top + CLEARANCE_HEIGHT + LIFT_MARGIN - scene.part_position()[2]
         return np.r_[self._move(world, np.r_[held[:2], ee[2] + rise], speeds.lift), CLOSED]
 
 

@@ -45,9 +45,9 @@ class InsertionExpert:
         self._committed = False
 
     def act(self, world: World) -> np.ndarray:
-        client, geometry = world.client, self.task.geometry
-        plug_position, plug_orientation = map(np.array, client.getBasePositionAndOrientation(self.task.plug))
-        socket_position = np.array(client.getBasePositionAndOrientation(self.task.socket)[0])
+        client, geometry, scene = world.client, self.task.geometry, world.scene
+        plug_position, plug_orientation = map(np.array, client.getBasePositionAndOrientation(scene.plug))
+        socket_position = scene.socket_position()
         _, to_upright = client.invertTransform([0, 0, 0], plug_orientation.tolist())
         rotation = rotation_vector(np.array(to_upright)) if self.align else np.zeros(3)
         tip_bottom = plug_position[2] - geometry.tip_size[2] / 2

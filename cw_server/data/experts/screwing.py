@@ -61,7 +61,7 @@ class ScrewingExpert:
     def _regrasp_yaw(self, world: World) -> float:
         """Hand yaw across the part's flats that is nearest the start yaw."""
         m, g = self.task.mechanics, self.task.geometry
-        aligned = m.start_yaw - self.task.angle(world)  # the start grasp turned with the part
+        aligned = m.start_yaw - world.scene.angle()  # the start grasp turned with the part
         if g.symmetry >= 2 * np.pi:
             return wrap(aligned)
         k = np.round((m.start_yaw - aligned) / g.symmetry)
@@ -88,18 +88,18 @@ class ScrewingExpert:
     # --- the state machine -----------------------------------------------------------------------
 
     def act(self, world: World) -> np.ndarray:
-        task, m = self.task, self.task.mechanics
-        angle = task.angle(world)
+        task, m, scene = self.task, self.task.mechanics, world.scene
+        angle = scene.angle()
         sense = np.sign(m.target_angle)  # + clockwise (joint sense); the hand yaw turns by -sense
-        if self.phase != DONE and task.completed(world):
+        if self.phase != DONE and scene.completed(world):
             self.phase = DONE
         if self.phase == DONE:
-            point, _ = task.grasp_pose(world, angle, self.grasp_yaw)
+            point, _ = task.grasp_pose(angle, self.grasp_yaw)
             return self._servo(world, self._thread_point(world, point), self.grasp_yaw, CLOSED)
 
         if self.phase in (APPROACH, DESCEND):
             clearance = m.start_clearance if self.phase == APPROACH else 0.0
-            point, _ = task.grasp_pose(world, angle, self.grasp_yaw, clearance=clearance)
+            point, _ = task.grasp_pose(angle, self.grasp_yaw, clearance=clearance)
             point = self._thread_point(world, point)
             action = self._servo(world, point, self.grasp_yaw, self.open_grip)
             aligned = abs(wrap(self.grasp_yaw - hand_yaw(world))) < YAW_TOLERANCE
@@ -110,7 +110,7 @@ class ScrewingExpert:
             return action
 
         if self.phase == CLOSE:
-            point, _ = task.grasp_pose(world, angle, self.grasp_yaw)
+            point, _ = task.grasp_pose(angle, self.grasp_yaw)
             self.counter += 1
             if self.counter >= GRIP_STEPS:
                 self.phase, self.counter = TWIST, 0
@@ -120,7 +120,7 @@ class ScrewingExpert:
         if self.phase == TWIST:
             turned = (angle - self.cycle_start_angle) * sense
             yaw_now = hand_yaw(world)
-            point, _ = task.grasp_pose(world, angle + sense * self.speed * ROTATION_PER_UNIT, yaw_now)
+            point, _ = task.grasp_pose(angle + sense * self.speed * ROTATION_PER_UNIT, yaw_now)
             remaining = abs(m.target_angle) - angle * sense
             rate = -sense * min(self.speed, max(remaining, 0.0) / ROTATION_PER_UNIT + 0.1)
             action = self._servo(world, self._thread_point(world, point), yaw_now, CLOSED, yaw_rate=rate)
@@ -129,7 +129,7 @@ class ScrewingExpert:
             return action
 
         if self.phase == RELEASE:
-            point, _ = task.grasp_pose(world, angle, hand_yaw(world))
+            point, _ = task.grasp_pose(angle, hand_yaw(world))
             self.counter += 1
             if self.counter >= GRIP_STEPS:
                 self.phase, self.counter = UNTWIST, 0
@@ -137,7 +137,7 @@ class ScrewingExpert:
             return self._servo(world, self._thread_point(world, point), hand_yaw(world), self.open_grip)
 
         # UNTWIST: back to the flats nearest the start yaw, open, then grasp again
-        point, _ = task.grasp_pose(world, angle, self.grasp_yaw)
+        point, _ = task.grasp_pose(angle, self.grasp_yaw)
         point = self._thread_point(world, point)
         action = self._servo(world, point, self.grasp_yaw, self.open_grip)
         if abs(wrap(self.grasp_yaw - hand_yaw(world))) < YAW_TOLERANCE:
@@ -147,8 +147,8 @@ class ScrewingExpert:
     def _thread_point(self, world: World, point: np.ndarray) -> np.ndarray:
         """A grasp point from `grasp_pose` (nominal thread) moved to the measured slide."""
         m = self.task.mechanics
-        nominal = m.pitch * self.task.angle(world) / (2 * np.pi)
-        return point - np.array([0.0, 0.0, self.task.slide(world) - nominal])
+        nominal = m.pitch * world.scene.angle() / (2 * np.pi)
+        return point - np.array([0.0, 0.0, world.scene.slide() - nominal])
 
 
 class ValveExpert(ScrewingExpert):
