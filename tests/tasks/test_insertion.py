@@ -40,12 +40,18 @@ def test_reset_randomises_socket_position_and_plug_rotation_within_the_paper_ran
 
 
 @pytest.mark.parametrize("task_id", INSERTION)
-def test_the_noisy_expert_seats_the_plug(task_id):
+def test_the_noisy_expert_seats_most_plugs(task_id):
+    """With plugs that really jam, the demonstrations' own noise sometimes tilts a plug on
+    the rim and the expert runs out of steps (measured 60-100 % per task, benchmarks/
+    RESULTS.md "Insertion jamming v2"; the collector skips such episodes). Most must seat."""
     env = make_env(task_id)
     try:
-        for seed in (0, 1):
+        seated = 0
+        for seed in range(4):
             episode = run_expert_episode(env, seed, 0.1, env.task.spec.max_episode_steps)
-            assert episode.completed and env.scene.completed(env.world), f"seed {seed}"
+            assert episode.completed == env.scene.completed(env.world), f"seed {seed}"
+            seated += episode.completed
+        assert seated >= 3
     finally:
         env.close()
 
