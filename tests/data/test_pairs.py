@@ -139,7 +139,9 @@ def small_benchmark(tmp_path_factory):
     serial = build_pairs([SMALL_TASK], dims, workers=1, pairs_per_offset=SMALL_PAIRS)[SMALL_TASK]
     parallel = build_pairs([SMALL_TASK], dims, workers=2, pairs_per_offset=SMALL_PAIRS)[SMALL_TASK]
     directory = tmp_path_factory.mktemp("benchmark")
-    shutil.copy(MANIFEST_PATH, directory / MANIFEST_PATH.name)  # an older manifest the write must replace
+    # An older manifest (major version 1, which had no `benchmark_major`) the write must replace.
+    older = {key: value for key, value in json.loads(MANIFEST_PATH.read_text()).items() if key != "benchmark_major"}
+    (directory / MANIFEST_PATH.name).write_text(json.dumps(older))
     manifest = write_benchmark({SMALL_TASK: (serial.pairs(), serial.manifest_entry())}, directory)
     return serial, parallel, directory, manifest
 
