@@ -1,9 +1,10 @@
 """How much of the front camera and the point cloud shows each task (issue 9, finding 7).
 
 Per task, for the framing before issue 9 (one front camera for all tasks, a 60 x 70 x 45 cm
-crop, a 128 x 128 point-cloud render) and the task's view now (192 x 192) (`cw_server.sim.view`), in the same run: front-image (256 x
-256) pixels and point-cloud (1024) points on the manipulated object and on its
-counterpart (`cw_server.sim.framing`) and how many of the 1024 points are distinct, at reset and at the end of the expert's
+crop, a 128 x 128 point-cloud render) and the task's view now (192 x 192) (`cw_server.sim.view`), in the same
+run: front-image (256 x 256) pixels and point-cloud (1024) points on the manipulated object and on its
+counterpart (`cw_server.sim.framing`) and how many of the 1024 points are distinct, at reset and at the end of
+the expert's
 demonstration (plug seated, part out, ball in the bin, ...), so a crop that lost the
 object on its way would show.
 
@@ -27,12 +28,14 @@ OLD_WORKSPACE = Workspace(low=(0.25, -0.35, 0.003), high=(0.85, 0.35, 0.45))
 OLD_POINTCLOUD_CAMERA = CameraSpec(width=128, height=128)
 
 
-def _counts(world, pose: CameraPose, workspace: Workspace, cloud_camera: CameraSpec) -> tuple[FramingCounts, FramingCounts]:
+def _counts(world, pose: CameraPose, workspace: Workspace,
+            cloud_camera: CameraSpec) -> tuple[FramingCounts, FramingCounts]:
     return image_counts(world, CAMERA, pose), pointcloud_counts(world, cloud_camera, pose, workspace)
 
 
 def _cells(image: FramingCounts, cloud: FramingCounts) -> str:
-    return f"{image.object} / {image.counterpart} | {cloud.object} / {cloud.counterpart} ({100 * cloud.task_fraction:.1f} %, {cloud.distinct} distinct)"
+    return (f"{image.object} / {image.counterpart} | {cloud.object} / {cloud.counterpart} "
+            f"({100 * cloud.task_fraction:.1f} %, {cloud.distinct} distinct)")
 
 
 def main() -> None:

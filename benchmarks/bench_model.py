@@ -115,7 +115,8 @@ def main() -> None:
         print(f"{cells[0].visual:<12}{counts}   {PAPER_RANGES[cells[0].visual]}")
     print()
     print(f"planning latency per control step, {args.threads} threads, {args.plans} plans (ms)")
-    print(f"{'model':<32}{'latent':>7}{'plan median':>13}{'plan p95':>10}{'bare fwd median':>17}{'bare p95':>10}{'train steps/s':>15}")
+    print(f"{'model':<32}{'latent':>7}{'plan median':>13}{'plan p95':>10}{'bare fwd median':>17}{'bare p95':>10}"
+          f"{'train steps/s':>15}")
     rates = {}
     for name, (config, precision) in TIMED.items():
         r = _latency(config, precision, args.plans)

@@ -46,7 +46,7 @@ def _independence(episode_seed: np.ndarray, start: np.ndarray, offset_of: np.nda
         seeds, starts = episode_seed[mine], start[mine]
         overlapping = sum(
             np.any((seeds == s) & (np.abs(starts - t) < offset) & (np.arange(len(seeds)) != i))
-            for i, (s, t) in enumerate(zip(seeds, starts)))
+            for i, (s, t) in enumerate(zip(seeds, starts, strict=True)))
         cells.append(f"{len(np.unique(seeds)):>4} / {overlapping / max(len(seeds), 1):>4.0%}")
     return "".join(f"{cell:>14}" for cell in cells)
 

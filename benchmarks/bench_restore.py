@@ -42,7 +42,8 @@ def _divergence(task_id: str, episode, k: int) -> tuple[float, float, float, flo
             exact += exact == j and np.array_equal(here.to_vector(), live.to_vector())
             e = pose_errors({"object_pose": here.object_pose, "ee_pose": here.ee_pose},
                             {"object_pose": live.object_pose, "ee_pose": live.ee_pose})
-            rows.append((e.object_position * 1e3, e.object_orientation_deg, np.abs(here.pad_forces - live.pad_forces).max()))
+            rows.append((e.object_position * 1e3, e.object_orientation_deg,
+                         np.abs(here.pad_forces - live.pad_forces).max()))
         rows = np.array(rows)
         return rows[0, 0], rows[0, 1], rows[-1, 0], rows[-1, 1], rows[:, 2].max(), exact
     finally:

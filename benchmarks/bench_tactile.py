@@ -114,7 +114,8 @@ def _summary(rows: list[dict], name: str) -> dict:
         left, right = row["left", name]["normal"], row["right", name]["normal"]
         if min(row["left", "solver"]["normal"], row["right", "solver"]["normal"]) >= GRIP and right > 0.0:
             sides.append(left / right)
-    return dict(ratios=np.array(ratios), shears=np.array(shears), ghost=ghost, missed=missed, taxel=taxel, net=net, sides=np.array(sides))
+    return dict(ratios=np.array(ratios), shears=np.array(shears), ghost=ghost, missed=missed, taxel=taxel, net=net,
+                sides=np.array(sides))
 
 
 def _solver_row(rows: list[dict]) -> str:

@@ -60,7 +60,8 @@ def _pairs(task_id: str, baseline_pairs: int) -> dict:
         like = env.get_state()
         for pair in pairs:
             at_start += success(SimState.from_vector(pair.initial_state, like=like), pair.goal)
-            replayed += play_pair(env, pair, lambda t: pair.actions[min(t, pair.offset - 1)], steps=pair.offset)[0]
+            replayed += play_pair(env, pair, lambda t, pair=pair: pair.actions[min(t, pair.offset - 1)],
+                                  steps=pair.offset)[0]
         for offset in OFFSETS:
             for pair in pairs.with_offset(offset)[:baseline_pairs]:
                 baseline_total += 1

@@ -136,7 +136,7 @@ class Client:
         """Close the socket (the shared ZeroMQ context stays for other clients)."""
         self._drop_socket()
 
-    def __enter__(self) -> "Client":
+    def __enter__(self) -> Client:
         return self
 
     def __exit__(self, *exc: object) -> None:

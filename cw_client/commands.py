@@ -6,8 +6,8 @@ command never grows an if-chain, and both programs parse the command line exactl
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 
 @dataclass(frozen=True)

@@ -12,9 +12,10 @@ import io
 import platform
 import tarfile
 import time
-from datetime import datetime, timezone
+from collections.abc import Callable
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -185,4 +186,4 @@ def play_benchmark(client: Client, task: str, policy: Policy, *, offsets: list[i
 
 
 def _now() -> str:
-    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+    return datetime.now(UTC).isoformat(timespec="seconds")

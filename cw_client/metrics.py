@@ -14,7 +14,8 @@ is counted (`sim_faults`), and is left out of the error statistics rather than a
 """
 from __future__ import annotations
 
-from typing import Any, Iterable, Sequence
+from collections.abc import Iterable, Sequence
+from typing import Any
 
 import numpy as np
 

@@ -57,7 +57,8 @@ def decode_array(value: dict) -> np.ndarray:
         raise InvalidArgument(f"array dtype {code!r} is not allowed; allowed: {sorted(DTYPES)}")
     if (not isinstance(shape, (list, tuple)) or len(shape) > MAX_ARRAY_DIMS
             or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape)):
-        raise InvalidArgument(f"array shape must be a list of at most {MAX_ARRAY_DIMS} non-negative ints; got {shape!r}")
+        raise InvalidArgument(f"array shape must be a list of at most {MAX_ARRAY_DIMS} non-negative ints; "
+                              f"got {shape!r}")
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise InvalidArgument("array data must be msgpack bin (raw bytes)")
     dtype = DTYPES[code]

@@ -64,7 +64,7 @@ class RemoteEnv:
             self.closed = True
         return self.record
 
-    def __enter__(self) -> "RemoteEnv":
+    def __enter__(self) -> RemoteEnv:
         return self
 
     def __exit__(self, exc_type: type[BaseException] | None, *exc: object) -> None:

@@ -3,8 +3,8 @@ sessions, scored with the standard metrics; a baseline any policy process can be
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 

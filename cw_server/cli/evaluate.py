@@ -18,7 +18,8 @@ def _ints(text: str) -> tuple[int, ...]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", type=Path, required=True, help="checkpoint folder or archive")
     parser.add_argument("--task", required=True)
-    parser.add_argument("--pairs-per-offset", type=int, default=None, help="the first N pairs per offset (default: all)")
+    parser.add_argument("--pairs-per-offset", type=int, default=None,
+                        help="the first N pairs per offset (default: all)")
     parser.add_argument("--offsets", type=_ints, default=OFFSETS, help="comma-separated goal offsets (default: all)")
     parser.add_argument("--seeds", type=_ints, default=(0,), help="comma-separated planner seeds (default: 0)")
     parser.add_argument("--envs", type=int, default=4, help="environments planned in lockstep")

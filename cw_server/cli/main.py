@@ -19,7 +19,8 @@ COMMANDS = {
     "evaluate": Command("score a world-model checkpoint on held-out pairs", evaluate.add_arguments, evaluate.run),
     "rollout-eval": Command("latent prediction error vs horizon with true, zero and random actions",
                             rollout.add_arguments, rollout.run),
-    "collect": Command("record expert demonstrations into a resumable zarr dataset", collect.add_arguments, collect.run),
+    "collect": Command("record expert demonstrations into a resumable zarr dataset",
+                       collect.add_arguments, collect.run),
 }
 
 

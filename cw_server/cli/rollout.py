@@ -16,7 +16,8 @@ from cw_server.data.dataset import load_dataset
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", type=Path, required=True)
-    parser.add_argument("--data", type=Path, required=True, help="a held-out dataset (cw-server collect --split heldout)")
+    parser.add_argument("--data", type=Path, required=True,
+                        help="a held-out dataset (cw-server collect --split heldout)")
     parser.add_argument("--episodes", type=int, default=10, help="the first N episodes")
     parser.add_argument("--horizon", type=int, default=6)
     parser.add_argument("--stride", type=int, default=4, help="a window starts every STRIDE frames")

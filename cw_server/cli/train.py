@@ -14,8 +14,16 @@ import torch
 
 from cw_client.modalities import validate_modalities
 from cw_server.data.dataset import load_dataset
-from cw_server.model.config import FUSIONS, PLAN_COSTS, REGULARISED, REGULARISERS, TACTILE_KINDS, VISUAL_MODALITIES, \
-    ConfigError, ModelConfig
+from cw_server.model.config import (
+    FUSIONS,
+    PLAN_COSTS,
+    REGULARISED,
+    REGULARISERS,
+    TACTILE_KINDS,
+    VISUAL_MODALITIES,
+    ConfigError,
+    ModelConfig,
+)
 from cw_server.model.training import TrainConfig, latest_checkpoint, train
 
 

@@ -21,13 +21,19 @@ from typing import TextIO
 import numpy as np
 
 from cw_client.modalities import ALL_MODALITIES, validate_modalities
-from cw_server.data.dataset import (MANIFEST_NAME, DatasetError, DatasetWriter, chunk_frames, dataset_specs,
-                                    read_manifest)
+from cw_server import provenance
+from cw_server.data.dataset import (
+    MANIFEST_NAME,
+    DatasetError,
+    DatasetWriter,
+    chunk_frames,
+    dataset_specs,
+    read_manifest,
+)
 from cw_server.data.pairs import read_manifest as read_benchmark_manifest
 from cw_server.data.rollout import run_expert_episode
 from cw_server.data.splits import Split, episode_seed
 from cw_server.env import ContactWorldEnv, make_env
-from cw_server import provenance
 from cw_server.sim.state import SimState
 
 MANIFEST_FORMAT = "contactworld-pybullet-demos"
@@ -237,7 +243,8 @@ def collect(config: CollectConfig, stream: TextIO | None = sys.stderr) -> Collec
         lock = _Lock(out)
         manifest = read_manifest(out)
         if manifest is None:
-            leftovers = [p.name for p in out.iterdir() if p.name != LOCK_NAME and not p.name.startswith(f".{MANIFEST_NAME}")]
+            leftovers = [p.name for p in out.iterdir()
+                         if p.name != LOCK_NAME and not p.name.startswith(f".{MANIFEST_NAME}")]
             if leftovers:
                 raise DatasetError(f"{out} is not empty and has no {MANIFEST_NAME}: not a dataset to resume "
                                    f"(found {sorted(leftovers)[:5]})")
@@ -290,7 +297,8 @@ def collect(config: CollectConfig, stream: TextIO | None = sys.stderr) -> Collec
             stats = manifest["collection"]
             stats["seconds"] = round(stats["seconds"] + now - mark, 3)
             stats["simulated_steps"] += steps
-            stats["steps_per_second"] = round(stats["simulated_steps"] / stats["seconds"], 2) if stats["seconds"] else None
+            stats["steps_per_second"] = (round(stats["simulated_steps"] / stats["seconds"], 2)
+                                         if stats["seconds"] else None)
             mark = now
             manifest["updated"] = provenance.now()
             write_manifest(out, manifest)

@@ -20,9 +20,9 @@ its last commit disappears. The reader applies the same rule without writing.
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Mapping
 
 import numcodecs
 import numpy as np
@@ -59,7 +59,8 @@ class ArraySpec:
 
 def dataset_specs(action_dim: int, state_dim: int, modalities: Iterable[str] = ()) -> dict[str, ArraySpec]:
     """The data arrays of a dataset: action, state, then each observation key."""
-    specs = {ACTION: ArraySpec((action_dim,), np.dtype(np.float32)), STATE: ArraySpec((state_dim,), np.dtype(np.float64))}
+    specs = {ACTION: ArraySpec((action_dim,), np.dtype(np.float32)),
+             STATE: ArraySpec((state_dim,), np.dtype(np.float64))}
     for key in modalities:
         spec = MODALITY_SPECS[key]
         specs[key] = ArraySpec(tuple(spec.shape), np.dtype(spec.dtype))

@@ -19,13 +19,13 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
-from cw_server.data.pairs import (BUDGETS, EXPERT_NOISE, OFFSETS, PAIR_DRAW_SEED, PAIRS_PER_OFFSET, TaskPairs)
+from cw_server.data.pairs import BUDGETS, EXPERT_NOISE, OFFSETS, PAIR_DRAW_SEED, PAIRS_PER_OFFSET, TaskPairs
 from cw_server.data.rollout import run_expert_episode
 from cw_server.data.splits import Split, episode_seed
 from cw_server.env import ContactWorldEnv, make_env
@@ -148,7 +148,7 @@ class TaskDraw:
         rows = [(offset, result) for offset in OFFSETS for result in chosen[offset]]
         candidates = [result.pairs[offset] for offset, result in rows]
         actions = np.full((len(rows), max(OFFSETS), self.action_dim), np.nan, dtype=np.float32)
-        for i, ((offset, _), candidate) in enumerate(zip(rows, candidates)):
+        for i, ((offset, _), candidate) in enumerate(zip(rows, candidates, strict=True)):
             actions[i, :offset] = candidate.actions
         arrays = {
             "offset": np.array([offset for offset, _ in rows], dtype=np.int64),

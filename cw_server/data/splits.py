@@ -7,13 +7,13 @@ not complete is skipped (and recorded as such); the next seed follows.
 """
 from __future__ import annotations
 
-from enum import Enum
+from enum import StrEnum
 
 TRAIN_SEED_BASE = 0
 HELDOUT_SEED_BASE = 1_000_000
 
 
-class Split(str, Enum):
+class Split(StrEnum):
     TRAIN = "train"
     HELDOUT = "heldout"
 

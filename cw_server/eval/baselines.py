@@ -12,7 +12,7 @@ A policy here is `make(pair, action_dim, rng) -> policy(t) -> action`, the form
 """
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 

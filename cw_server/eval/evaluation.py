@@ -17,16 +17,16 @@ from __future__ import annotations
 import json
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 from cw_client.jsonfile import write_json
 from cw_client.metrics import summarise_episodes
 from cw_server.data.pairs import read_manifest
+from cw_server.env import make_env
 from cw_server.eval.records import wire_record
 from cw_server.eval.spec import EvaluationSpec
-from cw_server.env import make_env
 from cw_server.model.checkpoint import load_checkpoint
 from cw_server.planning.cem import CEMConfig, CEMPlanner
 from cw_server.planning.runner import run_pairs_parallel
@@ -107,7 +107,7 @@ def evaluate_checkpoint(checkpoint: str | os.PathLike, spec: EvaluationSpec, out
                 return None
             planner = CEMPlanner(loaded.model, CEMConfig(seed=seed, rollout_precision=spec.rollout_precision))
             played = run_pairs_parallel(envs, planner, pairs, threads=spec.threads)
-            records = [wire_record(r, seed=seed, pair=wire[p.index]) for r, p in zip(played, pairs)]
+            records = [wire_record(r, seed=seed, pair=wire[p.index]) for r, p in zip(played, pairs, strict=True)]
             finished[unit] = records
             if out_dir is not None:
                 _append_rows(out_dir / EPISODES_FILE, [{"unit": unit, "record": r} for r in records])

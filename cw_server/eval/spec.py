@@ -30,14 +30,16 @@ class EvaluationSpec:
         object.__setattr__(self, "offsets", tuple(int(o) for o in self.offsets))
         object.__setattr__(self, "seeds", tuple(int(s) for s in self.seeds))
         problems = [
-            (not self.offsets or any(o not in OFFSETS for o in self.offsets) or len(set(self.offsets)) != len(self.offsets),
+            (not self.offsets or any(o not in OFFSETS for o in self.offsets)
+             or len(set(self.offsets)) != len(self.offsets),
              f"offsets must be distinct values of {OFFSETS}"),
             (self.pairs_per_offset is not None and self.pairs_per_offset < 1, "pairs_per_offset must be >= 1 or None"),
             (not self.seeds or any(s < 0 for s in self.seeds) or len(set(self.seeds)) != len(self.seeds),
              "seeds must be distinct non-negative ints"),
             (self.envs < 1, "envs must be >= 1"),
             (self.threads < 1, "threads must be >= 1"),
-            (self.rollout_precision not in ROLLOUT_PRECISIONS, f"rollout_precision must be one of {ROLLOUT_PRECISIONS}"),
+            (self.rollout_precision not in ROLLOUT_PRECISIONS,
+             f"rollout_precision must be one of {ROLLOUT_PRECISIONS}"),
         ]
         for bad, message in problems:
             if bad:

@@ -17,7 +17,8 @@ ARCHITECTURE = "contactworld-jepa-gru"
 CONFIG_VERSION = 1
 
 VISUAL_MODALITIES = (WRIST, FRONT, POINTCLOUD)
-TACTILE_KINDS = {"none": None, "depth": tactile_depth_key, "rgb": tactile_rgb_key, "force_field": tactile_force_field_key}
+TACTILE_KINDS = {"none": None, "depth": tactile_depth_key, "rgb": tactile_rgb_key,
+                 "force_field": tactile_force_field_key}
 FUSIONS = ("concat", "cross_attention", "gating", "film")
 REGULARISERS = ("vc", "sigreg")
 REGULARISED = ("visual", "both")
@@ -79,7 +80,7 @@ class ModelConfig:
         return {"architecture": ARCHITECTURE, "config_version": CONFIG_VERSION, **asdict(self)}
 
     @classmethod
-    def from_dict(cls, data: dict) -> "ModelConfig":
+    def from_dict(cls, data: dict) -> ModelConfig:
         """Strict: unknown architecture or version, unknown or missing fields are refused."""
         if not isinstance(data, dict):
             raise ConfigError("model config must be a JSON object")

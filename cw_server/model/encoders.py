@@ -63,7 +63,8 @@ class ImageEncoder(nn.Module):
         super().__init__()
         self.image_size = image_size
         channels = (in_channels,) + tuple(widths)
-        self.stacks = nn.Sequential(*(ImpalaStack(c_in, c_out) for c_in, c_out in zip(channels, channels[1:])))
+        self.stacks = nn.Sequential(*(ImpalaStack(c_in, c_out)
+                                      for c_in, c_out in zip(channels, channels[1:], strict=False)))
         side = pooled_size(image_size, len(widths))
         self.project = nn.Linear(widths[-1] * side * side, latent_dim)
         self.norm = nn.LayerNorm(latent_dim)
@@ -94,7 +95,7 @@ class PointNetEncoder(nn.Module):
     def __init__(self, widths: tuple[int, ...], latent_dim: int) -> None:
         super().__init__()
         layers: list[nn.Module] = []
-        for w_in, w_out in zip((POINT_CHANNELS,) + tuple(widths), widths):
+        for w_in, w_out in zip((POINT_CHANNELS,) + tuple(widths), widths, strict=False):
             layers += [nn.Linear(w_in, w_out), nn.LayerNorm(w_out), nn.ReLU()]
         self.point_mlp = nn.Sequential(*layers)
         self.project = nn.Linear(widths[-1], latent_dim)

@@ -78,8 +78,8 @@ class TrainingData:
             raise ValueError(f"{config.data} lacks {missing}; it holds {list(dataset.keys)}")
         size = sum(int(np.prod(dataset.data[k].shape)) * dataset.data[k].dtype.itemsize for k in keys)
         if size > MAX_IN_MEMORY_BYTES:
-            raise ValueError(f"{size / 2**30:.1f} GiB of training arrays exceed the {MAX_IN_MEMORY_BYTES / 2**30:.0f} GiB "
-                             "this trainer loads into memory")
+            raise ValueError(f"{size / 2**30:.1f} GiB of training arrays exceed the "
+                             f"{MAX_IN_MEMORY_BYTES / 2**30:.0f} GiB this trainer loads into memory")
         self.arrays = {k: np.asarray(dataset.data[k][: dataset.num_frames]) for k in keys}
         action_dim = self.arrays["action"].shape[1]
         if action_dim != config.model.action_dim:
@@ -149,7 +149,7 @@ def _restore_optimizer(optimizer: torch.optim.Optimizer, tensors: dict[str, torc
     optimizer.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
 
 
-def _save(run: "Run", step: int) -> Path:
+def _save(run: Run, step: int) -> Path:
     folder = run.config.out / "checkpoints" / f"step_{step:07d}"
     provenance = {"data": str(run.config.data), "data_manifest": run.data.manifest and {
         k: run.data.manifest.get(k) for k in ("task", "split", "episode_seeds", "noise", "modalities")},

@@ -26,8 +26,14 @@ from cw_client.modalities import MODALITY_SPECS, POINTCLOUD
 from .config import ConfigError, ModelConfig
 from .encoders import FORCE_CHANNELS, POINT_CHANNELS, tactile_encoder, visual_encoder
 from .fusion import DimMatch, build_fusion
-from .losses import (INVERSE_DYNAMICS_WEIGHT, REGULARISER_WEIGHTS, SIMILARITY_WEIGHT, prediction_loss,
-                     regulariser_loss, similarity_loss)
+from .losses import (
+    INVERSE_DYNAMICS_WEIGHT,
+    REGULARISER_WEIGHTS,
+    SIMILARITY_WEIGHT,
+    prediction_loss,
+    regulariser_loss,
+    similarity_loss,
+)
 
 MIN_STD = 1e-8  # a channel whose std is below this is constant in the data: centred, not scaled
 

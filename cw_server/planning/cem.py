@@ -28,8 +28,9 @@ Threads: library code never calls torch.set_num_threads; wrap a run in `torch_th
 from __future__ import annotations
 
 import contextlib
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass
-from typing import Any, Iterator, Mapping, Protocol, Sequence, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import torch
@@ -131,7 +132,8 @@ def torch_threads(threads: int | None) -> Iterator[None]:
         torch.set_num_threads(previous)
 
 
-def observation_batch(batch: Mapping[str, Any] | Sequence[Mapping[str, Any]], keys: Sequence[str]) -> tuple[dict[str, torch.Tensor], int]:
+def observation_batch(batch: Mapping[str, Any] | Sequence[Mapping[str, Any]],
+                      keys: Sequence[str]) -> tuple[dict[str, torch.Tensor], int]:
     """{key: (n, *shape) tensor} in the raw dtype, from stacked arrays or a list of per-env dicts."""
     if isinstance(batch, Mapping):
         columns = {}
@@ -219,7 +221,8 @@ class CEMPlanner:
     def plan(self, obs: Mapping[str, Any]) -> np.ndarray:
         """(A,) action for the single environment of `reset`."""
         if self.num_envs != 1:
-            raise RuntimeError(f"plan() needs a one-environment reset; this planner holds {self.num_envs}: use plan_batch")
+            raise RuntimeError(f"plan() needs a one-environment reset; this planner holds {self.num_envs}: "
+                               "use plan_batch")
         return self.plan_batch(_single(obs))[0]
 
     def plan_batch(self, obs_batch: Mapping[str, Any] | Sequence[Mapping[str, Any]],

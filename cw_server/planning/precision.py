@@ -16,7 +16,8 @@ import torch (the server's socket loop and command line read ROLLOUT_PRECISIONS 
 from __future__ import annotations
 
 import warnings
-from typing import TYPE_CHECKING, Callable
+from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # torch is imported where it is used, so the names here cost nothing to import
     import torch

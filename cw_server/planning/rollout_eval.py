@@ -14,8 +14,9 @@ Errors are measured in the planning latent by default (what the CEM cost compare
 """
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any, Iterable, Mapping
+from typing import Any
 
 import numpy as np
 import torch
@@ -49,7 +50,8 @@ def encode_frames(model: PlanningModel, observations: Mapping[str, np.ndarray], 
 
 
 def _episode_sums(model: PlanningModel, observations: Mapping[str, np.ndarray], actions: np.ndarray, horizon: int,
-                  stride: int, generator: torch.Generator, space: str, batch_size: int) -> tuple[dict[str, torch.Tensor], int, int]:
+                  stride: int, generator: torch.Generator, space: str,
+                  batch_size: int) -> tuple[dict[str, torch.Tensor], int, int]:
     actions = torch.as_tensor(np.asarray(actions, dtype=np.float32))
     z = encode_frames(model, observations, batch_size)
     frames = int(z.shape[0])
@@ -92,7 +94,8 @@ def latent_prediction_error(model: PlanningModel, episodes: Iterable[Mapping[str
     totals = {kind: torch.zeros(horizon, dtype=torch.float64) for kind in ACTION_KINDS}
     windows, width = 0, 0
     for episode in episodes:
-        sums, count, width_ = _episode_sums(model, episode, episode["action"], horizon, stride, generator, space, batch_size)
+        sums, count, width_ = _episode_sums(model, episode, episode["action"], horizon, stride, generator, space,
+                                            batch_size)
         for kind in ACTION_KINDS:
             totals[kind] += sums[kind]
         windows += count

@@ -22,8 +22,9 @@ A planner here is anything with `reset(goal_obs, stream=...)`, `plan(obs) -> act
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -138,12 +139,12 @@ def run_pairs_parallel(envs: Sequence, planner, pairs: Sequence[Pair], *, thread
 
 def _run_chunk(envs: list, planner, pairs: list[Pair]) -> list[EpisodeRecord]:
     records = [_record(pair) for pair in pairs]
-    goals = [goal_observation(env, pair) for env, pair in zip(envs, pairs)]
+    goals = [goal_observation(env, pair) for env, pair in zip(envs, pairs, strict=True)]
     start = time.perf_counter()
     planner.reset_batch(goals, streams=[pair.index for pair in pairs])
     goal_ms = (time.perf_counter() - start) * 1e3
     observations = []
-    for env, pair, record in zip(envs, pairs, records):
+    for env, pair, record in zip(envs, pairs, records, strict=True):
         obs, info = _restore(env, pair)
         observations.append(obs)
         record.goal_ms = goal_ms

@@ -70,5 +70,6 @@ def read_config_file(path: Path) -> dict:
     if not isinstance(admins, list) or not all(isinstance(a, str) for a in admins):
         raise ValueError(f"{path}: admins must be a list of user names")
     quota = Quota.from_table(table.get("quotas", {}))
-    users = {name: Quota.from_table(t, quota, f"user_quotas.{name}") for name, t in table.get("user_quotas", {}).items()}
+    users = {name: Quota.from_table(t, quota, f"user_quotas.{name}")
+             for name, t in table.get("user_quotas", {}).items()}
     return {"limits": JobLimits(**limits), "quota": quota, "user_quotas": users, "admins": frozenset(admins)}

@@ -40,7 +40,7 @@ class ServerProcess:
         self.curve = curve  # (server public key, (client public, client secret))
         self.process: subprocess.Popen | None = None
 
-    def start(self, timeout_s: float = 60.0) -> "ServerProcess":
+    def start(self, timeout_s: float = 60.0) -> ServerProcess:
         self.state_dir.mkdir(parents=True, exist_ok=True)
         out = open(self.state_dir / "server.log", "ab")
         self.process = subprocess.Popen(
@@ -92,7 +92,7 @@ class ServerProcess:
             self.process.wait()
             return -9
 
-    def __enter__(self) -> "ServerProcess":
+    def __enter__(self) -> ServerProcess:
         return self.start()
 
     def __exit__(self, *exc) -> None:

@@ -43,7 +43,8 @@ class JobLimits:
         if seeds > self.max_seeds:
             raise InvalidArgument(f"a job plays at most {self.max_seeds} seeds; got {seeds}")
         if pairs_per_offset is not None and not 1 <= pairs_per_offset <= self.max_pairs_per_offset:
-            raise InvalidArgument(f"pairs_per_offset must be in [1, {self.max_pairs_per_offset}]; got {pairs_per_offset}")
+            raise InvalidArgument(f"pairs_per_offset must be in [1, {self.max_pairs_per_offset}]; "
+                                  f"got {pairs_per_offset}")
         if episodes > self.max_episodes:
             raise InvalidArgument(f"a job plays at most {self.max_episodes} episodes; this one asks for {episodes}")
 

@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 from datetime import datetime
-from typing import Callable
 
 from cw_client.errors import InvalidArgument, ResourceExhausted
 
@@ -30,7 +30,7 @@ class Quota:
     upload_bytes_per_day: int | None = None
 
     @classmethod
-    def from_table(cls, table: dict, base: "Quota | None" = None, where: str = "quotas") -> "Quota":
+    def from_table(cls, table: dict, base: Quota | None = None, where: str = "quotas") -> Quota:
         """A quota from a TOML table; keys it leaves out come from `base`."""
         known = {f.name for f in fields(cls)}
         unknown = set(table) - known

@@ -30,7 +30,7 @@ MAX_BYTES = 256 * 1024 * 1024
 TABLE_BYTES = 64 * 1024 * 1024
 
 
-def _feed(digest: "hashlib._Hash", value) -> None:
+def _feed(digest: hashlib._Hash, value) -> None:
     """Stream a canonical encoding of `value` into `digest` (map keys sorted; keys are str,
     scan_frame guarantees it), without building a copy of large bodies."""
     if isinstance(value, dict):

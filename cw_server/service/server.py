@@ -23,10 +23,27 @@ from pathlib import Path
 import zmq
 
 from cw_client import __version__
-from cw_client.errors import (FailedPrecondition, Internal, InvalidArgument, NotFound, ProtocolError,
-                              ResourceExhausted, Unavailable, Unimplemented)
-from cw_client.protocol import (MAX_MESSAGE_BYTES, MAX_NESTING, MAX_REQUEST_ELEMENTS, PROTOCOL_MAJOR,
-                                PROTOCOL_VERSION, pack, reply_error, reply_ok, unpack)
+from cw_client.errors import (
+    FailedPrecondition,
+    Internal,
+    InvalidArgument,
+    NotFound,
+    ProtocolError,
+    ResourceExhausted,
+    Unavailable,
+    Unimplemented,
+)
+from cw_client.protocol import (
+    MAX_MESSAGE_BYTES,
+    MAX_NESTING,
+    MAX_REQUEST_ELEMENTS,
+    PROTOCOL_MAJOR,
+    PROTOCOL_VERSION,
+    pack,
+    reply_error,
+    reply_ok,
+    unpack,
+)
 from cw_server.service import intake
 from cw_server.service.access import Caller, may_see, object_id
 from cw_server.service.audit import AUDITED, AuditLog
@@ -126,7 +143,8 @@ class Server:
             "publish": lambda r, c: self.jobs.publish(object_id(r["body"], "job"), c, True),
             "unpublish": lambda r, c: self.jobs.publish(object_id(r["body"], "job"), c, False),
         }
-        self.deferred = {"open": self.op_open, "submit": self.submissions.submit, **{op: self.op_session for op in SESSION_OPS}}
+        self.deferred = {"open": self.op_open, "submit": self.submissions.submit,
+                         **{op: self.op_session for op in SESSION_OPS}}
         if set(self.handlers) | set(self.deferred) != set(BODY_FIELDS):
             raise RuntimeError("every op in BODY_FIELDS needs exactly one handler")
 
@@ -207,7 +225,8 @@ class Server:
             return
         except Exception as error:  # whatever a frame does, the loop survives it
             log.exception("undecodable request")
-            self._send(route, pack(reply_error(request_id, InvalidArgument(f"undecodable request: {type(error).__name__}").to_wire())))
+            problem = InvalidArgument(f"undecodable request: {type(error).__name__}")
+            self._send(route, pack(reply_error(request_id, problem.to_wire())))
             return
         self._dispatch(route, request, caller)
 
@@ -254,7 +273,8 @@ class Server:
             self._complete(entry, route, pack(reply_error(request["id"], error.to_wire())))
         except Exception as error:  # a server bug must not kill the server
             log.exception("op %s failed", op)
-            self._complete(entry, route, pack(reply_error(request["id"], Internal(f"{type(error).__name__}: {error}").to_wire())))
+            problem = Internal(f"{type(error).__name__}: {error}")
+            self._complete(entry, route, pack(reply_error(request["id"], problem.to_wire())))
 
     def _complete(self, entry: Entry, route: Route, frame: bytes) -> None:
         self.replies.store(entry, frame)
@@ -279,7 +299,8 @@ class Server:
             raise InvalidArgument("protocol must be a version string such as '1.0'")
         client = request["body"].get("client", "")
         if not isinstance(client, str) or len(client) > MAX_CLIENT_NAME:
-            raise InvalidArgument(f"client must be a string of at most {MAX_CLIENT_NAME} characters; got {brief(client)}")
+            raise InvalidArgument(f"client must be a string of at most {MAX_CLIENT_NAME} characters; "
+                                  f"got {brief(client)}")
         major = asked.split(".")[0]
         if major != str(PROTOCOL_MAJOR):
             raise FailedPrecondition(f"protocol {brief(asked)} is not supported; this server speaks {PROTOCOL_VERSION}")
@@ -424,7 +445,8 @@ class Server:
         session.worker.retire()
         self.retired.append(session.worker)
         for route, inner, entry in session.queue:
-            self._complete(entry, route, pack(reply_error(inner["id"], NotFound(f"session {session.token} closed").to_wire())))
+            closed = NotFound(f"session {session.token} closed")
+            self._complete(entry, route, pack(reply_error(inner["id"], closed.to_wire())))
         session.queue.clear()
 
     def _reap(self) -> None:

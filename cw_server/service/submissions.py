@@ -10,7 +10,7 @@ validator is asked, and the job belongs to the caller.
 from __future__ import annotations
 
 from collections import deque
-from typing import Callable
+from collections.abc import Callable
 
 from cw_client.errors import FailedPrecondition, Internal, InvalidArgument, ProtocolError
 from cw_client.protocol import pack, reply_error, reply_ok, unpack

@@ -30,7 +30,7 @@ class Upload:
     sha256: str
     owner: str | None = None
     received: int = 0
-    digest: "hashlib._Hash" = field(default_factory=hashlib.sha256)
+    digest: hashlib._Hash = field(default_factory=hashlib.sha256)
     touched: float = field(default_factory=time.monotonic)
 
     @property

@@ -1,8 +1,8 @@
 """Pinhole cameras rendered with PyBullet's TinyRenderer (CPU, headless, deterministic).
 
 A camera is a frozen spec (resolution, field of view, clipping planes) plus a pose: fixed
-in the world for the front view (where the task's view puts it, `sim.view`), attached to the hand for the wrist view. OpenGL-based
-renderers are avoided on purpose: they need a display or EGL and are no faster in
+in the world for the front view (where the task's view puts it, `sim.view`), attached to the hand for the wrist
+view. OpenGL-based renderers are avoided on purpose: they need a display or EGL and are no faster in
 software (benchmarks/RESULTS.md).
 """
 from __future__ import annotations

@@ -35,7 +35,8 @@ class Workspace:
     high: tuple[float, float, float]
 
     def __post_init__(self) -> None:
-        if len(self.low) != 3 or len(self.high) != 3 or not all(a < b for a, b in zip(self.low, self.high)):
+        if (len(self.low) != 3 or len(self.high) != 3
+                or not all(a < b for a, b in zip(self.low, self.high, strict=True))):
             raise ValueError(f"a workspace needs 3-D low < high corners; got {self.low}, {self.high}")
 
     def clip(self, position: np.ndarray) -> np.ndarray:

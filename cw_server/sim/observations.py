@@ -9,7 +9,13 @@ from __future__ import annotations
 import numpy as np
 
 from cw_client.modalities import (
-    FINGERS, FRONT, POINTCLOUD, WRIST, tactile_depth_key, tactile_force_field_key, tactile_rgb_key,
+    FINGERS,
+    FRONT,
+    POINTCLOUD,
+    WRIST,
+    tactile_depth_key,
+    tactile_force_field_key,
+    tactile_rgb_key,
     validate_modalities,
 )
 from cw_server.sim.cameras import CameraSpec, render, wrist_pose
@@ -25,13 +31,14 @@ CAMERA = CameraSpec()
 # hand is highest (insertion at reset: ~1400; 128 x 128 leaves ~610, repeated points).
 # It never depends on whether `front` is also requested, so datasets stay consistent.
 POINTCLOUD_CAMERA = CameraSpec(width=192, height=192)
+DEFAULT_VIEW = TaskView()
 
 
 class ObservationSuite:
     """Renders the requested modalities of a world; the front camera and the point-cloud
     crop follow the task's view."""
 
-    def __init__(self, modalities: tuple[str, ...] | list[str], view: TaskView = TaskView()) -> None:
+    def __init__(self, modalities: tuple[str, ...] | list[str], view: TaskView = DEFAULT_VIEW) -> None:
         self.modalities = validate_modalities(tuple(modalities))
         self.front_pose = view.camera_pose(CAMERA.fov_deg)
         self.workspace = view.workspace()

@@ -90,7 +90,7 @@ class Panda:
 
     def reset_joints(self, arm: np.ndarray, finger_opening: float) -> None:
         """Teleport the joints (zero velocity) and hold them there."""
-        for joint, q in zip(self.arm_joints, arm):
+        for joint, q in zip(self.arm_joints, arm, strict=True):
             self.client.resetJointState(self.body, joint, float(q), 0.0)
         for joint in self.finger_joints:
             self.client.resetJointState(self.body, joint, finger_opening, 0.0)

@@ -36,7 +36,7 @@ class SimState:
         return np.concatenate([np.ravel(getattr(self, f.name)) for f in fields(self)]).astype(np.float64)
 
     @classmethod
-    def from_vector(cls, vector: np.ndarray, like: "SimState") -> "SimState":
+    def from_vector(cls, vector: np.ndarray, like: SimState) -> SimState:
         """Inverse of `to_vector`, taking array shapes from a state of the same task."""
         vector = np.asarray(vector, dtype=np.float64)
         expected = like.to_vector().shape
@@ -56,5 +56,5 @@ class SimState:
         vector = np.asarray(vector, dtype=np.float64)
         return vector[-14:-7].copy(), vector[-7:].copy()
 
-    def allclose(self, other: "SimState", atol: float = 0.0) -> bool:
+    def allclose(self, other: SimState, atol: float = 0.0) -> bool:
         return bool(np.allclose(self.to_vector(), other.to_vector(), rtol=0.0, atol=atol))

@@ -46,7 +46,7 @@ class PoseErrors:
                 "ee_position_m": self.ee_position, "ee_orientation_deg": self.ee_orientation_deg}
 
     @classmethod
-    def from_dict(cls, values: dict[str, float]) -> "PoseErrors":
+    def from_dict(cls, values: dict[str, float]) -> PoseErrors:
         """Inverse of `as_dict` (episode records carry errors in that form)."""
         return cls(object_position=float(values["object_position_m"]),
                    object_orientation_deg=float(values["object_orientation_deg"]),

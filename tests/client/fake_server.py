@@ -3,7 +3,7 @@ or stale replies), so the client's retry logic is exercised over a real transpor
 from __future__ import annotations
 
 import threading
-from typing import Callable
+from collections.abc import Callable
 
 import msgpack
 import zmq
@@ -55,7 +55,7 @@ class FakeServer:
                 reply = reply_ok(request["id"], {"dropped": True})
             self._socket.send(msgpack.packb(reply, use_bin_type=True))
 
-    def __enter__(self) -> "FakeServer":
+    def __enter__(self) -> FakeServer:
         self._thread.start()
         return self
 

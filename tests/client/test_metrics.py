@@ -102,10 +102,14 @@ def test_a_simulator_fault_is_a_counted_failure_kept_out_of_the_error_statistics
 
 def test_leaderboard_averages_over_tasks_and_keeps_the_latest_result_per_task():
     rows = [
-        {"job": "j1", "name": "a", "task": "t1", "success_rate": 0.2, "per_offset": {"12": 0.4}, "checkpoint_sha256": "x", "finished": "1"},
-        {"job": "j2", "name": "a", "task": "t1", "success_rate": 0.6, "per_offset": {"12": 0.8}, "checkpoint_sha256": "x", "finished": "2"},
-        {"job": "j3", "name": "a", "task": "t2", "success_rate": 0.0, "per_offset": {"12": 0.0}, "checkpoint_sha256": "x", "finished": "3"},
-        {"job": "j4", "name": "b", "task": "t1", "success_rate": 0.5, "per_offset": {"12": 0.5}, "checkpoint_sha256": "y", "finished": "4"},
+        {"job": "j1", "name": "a", "task": "t1", "success_rate": 0.2,
+         "per_offset": {"12": 0.4}, "checkpoint_sha256": "x", "finished": "1"},
+        {"job": "j2", "name": "a", "task": "t1", "success_rate": 0.6,
+         "per_offset": {"12": 0.8}, "checkpoint_sha256": "x", "finished": "2"},
+        {"job": "j3", "name": "a", "task": "t2", "success_rate": 0.0,
+         "per_offset": {"12": 0.0}, "checkpoint_sha256": "x", "finished": "3"},
+        {"job": "j4", "name": "b", "task": "t1", "success_rate": 0.5,
+         "per_offset": {"12": 0.5}, "checkpoint_sha256": "y", "finished": "4"},
     ]
     board = leaderboard(rows)
     assert [b["name"] for b in board] == ["b", "a"]

@@ -111,7 +111,8 @@ def test_sigkill_mid_collection_then_resume(tmp_path, reference):
 def test_resuming_with_other_settings_fails_clearly_and_changes_nothing(tmp_path, reference, capsys):
     path = tmp_path / "demos"
     shutil.copytree(reference, path)
-    with pytest.raises(DatasetError, match=r"modalities: dataset has \[\], command asks for \['tactile_force_field_right'\]"):
+    with pytest.raises(DatasetError,
+                       match=r"modalities: dataset has \[\], command asks for \['tactile_force_field_right'\]"):
         _collect(path, 3, modalities=(FORCE,))
     with pytest.raises(DatasetError, match="noise"):
         _collect(path, 3, noise=0.2)

@@ -54,4 +54,4 @@ def test_cw_server_tasks_and_task_spec_report_the_hard_pairs_and_the_workspace(c
     spec = Catalogue().task_spec({"task": TASK})
     assert [(o["offset"], o["hard_pairs"]) for o in spec["offsets"]] == [(o, expected[str(o)]) for o in OFFSETS]
     assert spec["workspace"] == row["workspace"] and len(spec["workspace"]["low"]) == 3
-    assert all(lo < hi for lo, hi in zip(spec["workspace"]["low"], spec["workspace"]["high"]))
+    assert all(lo < hi for lo, hi in zip(spec["workspace"]["low"], spec["workspace"]["high"], strict=True))

@@ -12,8 +12,19 @@ import pytest
 
 from cw_server import make_env, success
 from cw_server.data.pair_builder import build_pairs
-from cw_server.data.pairs import (BENCHMARK_MAJOR, BUDGETS, OFFSETS, PAIRS_PER_OFFSET, BenchmarkIntegrityError,
-                                  MANIFEST_PATH, load_pairs, pair_path, play_pair, read_manifest, write_benchmark)
+from cw_server.data.pairs import (
+    BENCHMARK_MAJOR,
+    BUDGETS,
+    MANIFEST_PATH,
+    OFFSETS,
+    PAIRS_PER_OFFSET,
+    BenchmarkIntegrityError,
+    load_pairs,
+    pair_path,
+    play_pair,
+    read_manifest,
+    write_benchmark,
+)
 from cw_server.data.rollout import run_expert_episode
 from cw_server.data.splits import HELDOUT_SEED_BASE
 from cw_server.sim.state import SimState
@@ -55,7 +66,8 @@ def test_a_few_pairs_replay_to_success(task_id):
     env = make_env(task_id)
     try:
         for pair in pairs.with_offset(12)[:2]:
-            solved, _ = play_pair(env, pair, lambda t: pair.actions[min(t, pair.offset - 1)], steps=pair.offset)
+            solved, _ = play_pair(env, pair, lambda t, pair=pair: pair.actions[min(t, pair.offset - 1)],
+                                    steps=pair.offset)
             assert solved, f"pair {pair.index}"
     finally:
         env.close()
@@ -90,7 +102,8 @@ def test_the_first_heldout_episode_regenerates_the_shipped_starts_and_actions_bi
         start, offset = pairs.arrays["start"][row], pairs.arrays["offset"][row]
         assert 0 <= start <= episode.steps - offset
         np.testing.assert_array_equal(pairs.arrays["initial_state"][row], episode.states[start].to_vector())
-        np.testing.assert_array_equal(pairs.arrays["actions"][row, :offset], np.stack(episode.actions[start:start + offset]))
+        np.testing.assert_array_equal(pairs.arrays["actions"][row, :offset],
+                                      np.stack(episode.actions[start:start + offset]))
 
 
 _REPLAY = """

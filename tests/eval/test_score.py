@@ -8,11 +8,11 @@ import pytest
 from cw_client.modalities import POINTCLOUD, tactile_force_field_key
 from cw_server.cli.main import main as cw_server
 from cw_server.data.pairs import OFFSETS
+from cw_server.eval.evaluation import evaluate_checkpoint
+from cw_server.eval.spec import EvaluationSpec
 from cw_server.model.checkpoint import save_checkpoint
 from cw_server.model.config import ModelConfig
 from cw_server.model.world_model import WorldModel
-from cw_server.eval.evaluation import evaluate_checkpoint
-from cw_server.eval.spec import EvaluationSpec
 
 
 @pytest.fixture(scope="module")
@@ -30,7 +30,8 @@ def test_evaluate_plays_a_slice_of_every_offset_and_writes_a_summary(checkpoint,
     summary = json.loads((out / "metrics_summary.json").read_text())
     assert summary["format"] == "contactworld-metrics/1"
     assert set(summary["per_offset"]) == {str(o) for o in OFFSETS}
-    assert all(row["pairs"] == 1 and 0.0 <= row["success_rate"]["mean"] <= 1.0 for row in summary["per_offset"].values())
+    assert all(row["pairs"] == 1 and 0.0 <= row["success_rate"]["mean"] <= 1.0
+               for row in summary["per_offset"].values())
     assert len(summary["submission"]["checkpoint_sha256"]) == 64
     assert summary["benchmark"]["version"].startswith("cw-bench-")
     assert summary["provenance"]["checkpoint_sha256"] == summary["submission"]["checkpoint_sha256"]
@@ -45,7 +46,8 @@ def test_a_killed_evaluation_resumes_to_the_same_records(checkpoint, tmp_path):
     spec = EvaluationSpec(task="insertion_usb", offsets=(12, 24), pairs_per_offset=1, envs=1, threads=1)
     whole = evaluate_checkpoint(checkpoint, spec, tmp_path / "whole")
     calls = []
-    assert evaluate_checkpoint(checkpoint, spec, tmp_path / "cut", should_stop=lambda: calls.append(1) or len(calls) > 1) is None
+    assert evaluate_checkpoint(checkpoint, spec, tmp_path / "cut",
+                               should_stop=lambda: calls.append(1) or len(calls) > 1) is None
     assert len((tmp_path / "cut" / "episodes.jsonl").read_text().splitlines()) == 1
     with open(tmp_path / "cut" / "episodes.jsonl", "a") as f:
         f.write('{"unit": 1, "rec')  # a line torn by a kill mid-write
@@ -59,7 +61,8 @@ def test_a_killed_evaluation_resumes_to_the_same_records(checkpoint, tmp_path):
 
 
 def test_evaluation_spec_refuses_bad_values():
-    for bad in ({"offsets": (13,)}, {"seeds": (-1,)}, {"pairs_per_offset": 0}, {"rollout_precision": "fp8"}, {"envs": 0}):
+    for bad in ({"offsets": (13,)}, {"seeds": (-1,)}, {"pairs_per_offset": 0}, {"rollout_precision": "fp8"},
+                {"envs": 0}):
         with pytest.raises(ValueError):
             EvaluationSpec(task="insertion_usb", **bad)
 
@@ -75,8 +78,8 @@ def test_rollout_eval_reports_errors_per_horizon_for_true_zero_and_random_action
     from cw_server.data.collector import CollectConfig, collect
 
     data = tmp_path / "heldout.zarr"
-    collect(CollectConfig(task="insertion_usb", out=data, episodes=1, modalities=(POINTCLOUD, tactile_force_field_key("right")),
-                          progress=False), stream=None)
+    collect(CollectConfig(task="insertion_usb", out=data, episodes=1,
+                          modalities=(POINTCLOUD, tactile_force_field_key("right")), progress=False), stream=None)
     assert cw_server(["rollout-eval", "--checkpoint", str(checkpoint), "--data", str(data), "--episodes", "1",
                       "--horizon", "3", "--json"]) == 0
     out = capsys.readouterr().out

@@ -25,10 +25,21 @@ import torch
 
 from cw_client.modalities import MODALITY_SPECS
 from cw_server.model import checkpoint as ck
-from cw_server.model.checkpoint import (CheckpointError, CheckpointTooLarge, ChecksumMismatch, MalformedCheckpoint,
-                                        NonFiniteWeights, TensorMismatch, UnsafeCheckpoint, UnsupportedCheckpoint,
-                                        load_checkpoint, pack_checkpoint, save_checkpoint, unpack_checkpoint,
-                                        verify_sha256)
+from cw_server.model.checkpoint import (
+    CheckpointError,
+    CheckpointTooLarge,
+    ChecksumMismatch,
+    MalformedCheckpoint,
+    NonFiniteWeights,
+    TensorMismatch,
+    UnsafeCheckpoint,
+    UnsupportedCheckpoint,
+    load_checkpoint,
+    pack_checkpoint,
+    save_checkpoint,
+    unpack_checkpoint,
+    verify_sha256,
+)
 from cw_server.model.config import ModelConfig
 from cw_server.model.world_model import WorldModel, compute_normalisation
 

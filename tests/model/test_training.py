@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from cw_client.modalities import POINTCLOUD, tactile_force_field_key
-from cw_server.cli.train import main as cw_train, model_config
+from cw_server.cli.train import main as cw_train
+from cw_server.cli.train import model_config
 from cw_server.data.collector import CollectConfig, collect
 from cw_server.model.checkpoint import load_checkpoint
 from cw_server.model.config import ConfigError
@@ -59,7 +60,8 @@ def test_a_resumed_run_ends_with_the_same_weights_as_an_uninterrupted_one(datase
     resumed = _weights(latest_checkpoint(tmp_path / "resumed"))
     for name in straight:
         torch.testing.assert_close(resumed[name], straight[name], rtol=0, atol=0, msg=name)
-    steps = [int(r["step"]) for r in csv.DictReader((tmp_path / "resumed" / "metrics.csv").open()) if r["split"] == "train"]
+    steps = [int(r["step"]) for r in csv.DictReader((tmp_path / "resumed" / "metrics.csv").open())
+             if r["split"] == "train"]
     assert steps == [10, 20, 30], "no metric row is duplicated or lost by the resume"
 
 

@@ -12,8 +12,13 @@ import torch
 from cw_client.modalities import MODALITY_SPECS, POINTCLOUD, tactile_force_field_key
 from cw_server.model.config import FUSIONS, ConfigError, ModelConfig, paper_combinations
 from cw_server.model.losses import sigreg_regulariser, vc_regulariser
-from cw_server.model.world_model import (WorldModel, compute_normalisation, normalisation_keys, parameter_count,
-                                         parameter_table)
+from cw_server.model.world_model import (
+    WorldModel,
+    compute_normalisation,
+    normalisation_keys,
+    parameter_count,
+    parameter_table,
+)
 
 TINY = dict(latent_dim=32, cnn_widths=(4, 8, 8), image_size=32, pointnet_widths=(8, 16, 32), taxel_dim=8,
             idm_hidden=32)

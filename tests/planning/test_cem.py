@@ -173,10 +173,10 @@ def test_batched_planning_equals_one_by_one_with_the_same_streams():
         singles.append(single)
 
     positions = starts.copy()
-    for step in range(4):
+    for _ in range(4):
         batched = batch.plan_batch({"position": positions})  # stacked-array form
         assert batched.shape == (3, 2)
-        one_by_one = np.stack([s.plan(obs_of(p)) for s, p in zip(singles, positions)])
+        one_by_one = np.stack([s.plan(obs_of(p)) for s, p in zip(singles, positions, strict=True)])
         assert np.array_equal(batched, one_by_one)
         assert np.array_equal(batch.last_result.cost, np.concatenate([s.last_result.cost for s in singles]))
         positions = positions + GAIN * batched

@@ -99,8 +99,10 @@ def test_run_pair_records_a_closed_loop_episode(env, pairs):
     initial = pose_errors(SimState.from_vector(pair.initial_state, like=env.get_state()), pair.goal).as_dict()
     assert record.initial_errors == pytest.approx(initial, abs=1e-6)
     assert record.final_errors == record.errors[-1]
-    assert set(record.final_errors) == {"object_position_m", "object_orientation_deg", "ee_position_m", "ee_orientation_deg"}
-    assert record.success == (record.final_errors["object_position_m"] < 0.01 and record.final_errors["ee_position_m"] < 0.01
+    assert set(record.final_errors) == {"object_position_m", "object_orientation_deg", "ee_position_m",
+                                        "ee_orientation_deg"}
+    assert record.success == (record.final_errors["object_position_m"] < 0.01
+                              and record.final_errors["ee_position_m"] < 0.01
                               and record.final_errors["object_orientation_deg"] < 15
                               and record.final_errors["ee_orientation_deg"] < 15)
     data = json.loads(json.dumps(record.to_dict()))
@@ -108,7 +110,7 @@ def test_run_pair_records_a_closed_loop_episode(env, pairs):
 
     # the recorded actions are what was executed: replaying them gives the recorded errors
     env.reset(options={"state": SimState.from_vector(pair.initial_state, like=env.get_state()), "goal": pair.goal})
-    for action, errors in zip(record.actions, record.errors):
+    for action, errors in zip(record.actions, record.errors, strict=True):
         info = env.step(np.asarray(action, np.float32))[-1]
         assert info["errors"] == errors
     # and the episode is reproducible: reset re-seeds the planner from the pair index
@@ -154,7 +156,7 @@ def test_parallel_runner_equals_sequential(pairs):
             e.close()
     assert [r.pair_index for r in parallel] == [0, 100, 1] and seen == parallel
     assert [r.steps for r in parallel] == [r.steps for r in sequential]
-    for one, other in zip(sequential, parallel):
+    for one, other in zip(sequential, parallel, strict=True):
         assert trajectory(one) == trajectory(other)
         assert one.initial_errors == other.initial_errors
 
@@ -170,7 +172,8 @@ def test_run_pair_with_a_tiny_world_model(env, pairs):
     pair = dataclasses.replace(pairs[0], budget=3)
     tactile_env = make_env(TASK, modalities=config.modalities)
     try:
-        record = run_pair(tactile_env, CEMPlanner(model, CEMConfig(samples=16, elites=4, iterations=2)), pair, threads=1)
+        record = run_pair(tactile_env, CEMPlanner(model, CEMConfig(samples=16, elites=4, iterations=2)), pair,
+                          threads=1)
     finally:
         tactile_env.close()
     assert record.budget == 3 and record.steps == 3 and not record.success  # a random model is no planner
@@ -211,7 +214,8 @@ def test_prediction_error_true_actions_zero_controls_grow_with_horizon():
                               result.mse["random"])
     two = latent_prediction_error(model, [episode, point_episode(seed=1)], horizon=6, stride=2)
     assert two.windows == 2 * 17
-    arrays = prediction_error_from_arrays(model, {"position": episode["position"][:10]}, episode["action"][:9], horizon=4)
+    arrays = prediction_error_from_arrays(model, {"position": episode["position"][:10]}, episode["action"][:9],
+                                          horizon=4)
     assert arrays.windows == 6 and np.all(arrays.mse["true"] < 1e-10)
     full = latent_prediction_error(model, episode, horizon=6, seed=0, space="full")  # z is all planning latent here
     assert all(np.array_equal(full.mse[k], result.mse[k]) for k in result.mse)

@@ -53,7 +53,8 @@ def keys(tmp_path_factory):
         if name != "eve":
             (auth / "users").mkdir(exist_ok=True)
             shutil.copy(mine / f"{name}.key", auth / "users" / f"{name}.key")
-    pairs = {name: zmq.auth.load_certificate(str(mine / f"{name}.key_secret")) for name in ("alice", "bob", "root", "eve")}
+    pairs = {name: zmq.auth.load_certificate(str(mine / f"{name}.key_secret"))
+             for name in ("alice", "bob", "root", "eve")}
     pairs["server"] = zmq.auth.load_certificate(str(auth / "server.key_secret"))
     (root / "server.toml").write_text(CONFIG)
     return {"pairs": pairs, "auth": auth, "clients": mine, "config": root / "server.toml"}
@@ -251,7 +252,7 @@ def curve_env(keys, name: str) -> dict:
             "CW_SERVER_KEY": str(keys["auth"] / "server.key"), "CW_TIMEOUT_MS": "3000", "CW_RETRIES": "0"}
 
 
-def test_the_c_client_plays_an_episode_over_curve(server, keys, cw_episode):
+def test_the_c_client_plays_an_episode_over_curve(server, keys, cw_episode):  # noqa: F811 - the fixture imported above
     played = subprocess.run([str(cw_episode), server.address, TASK, "12", "0", "zero"], capture_output=True,
                             text=True, timeout=240, env={**curve_env(keys, "alice"), "CW_TIMEOUT_MS": "120000"})
     assert played.returncode == 0, played.stderr

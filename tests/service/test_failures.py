@@ -15,8 +15,21 @@ import pytest
 from cw_client.protocol import pack, request, unpack
 from tests.live_server import LiveServer
 from tests.service.conftest import Bystander
-from tests.service.wire import (ZERO, Episode, Raw, descendants, error_code, expect_error, new_id, pid_alive,
-                                raw_msgpack, server_answers, session_workers, wait_children_idle, wait_until)
+from tests.service.wire import (
+    ZERO,
+    Episode,
+    Raw,
+    descendants,
+    error_code,
+    expect_error,
+    new_id,
+    pid_alive,
+    raw_msgpack,
+    server_answers,
+    session_workers,
+    wait_children_idle,
+    wait_until,
+)
 
 pytestmark = pytest.mark.timeout(240)
 

@@ -14,8 +14,18 @@ import time
 import pytest
 
 from tests.live_server import LiveServer
-from tests.service.wire import (TASK, Raw, cmdline, descendants, expect_error, pid_alive, reference_tar, upload,
-                                wait_job, wait_until)
+from tests.service.wire import (
+    TASK,
+    Raw,
+    cmdline,
+    descendants,
+    expect_error,
+    pid_alive,
+    reference_tar,
+    upload,
+    wait_job,
+    wait_until,
+)
 
 pytestmark = pytest.mark.timeout(300)
 

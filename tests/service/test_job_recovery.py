@@ -43,11 +43,11 @@ def test_a_killed_job_process_resumes_from_its_last_chunk(server):
 def test_a_job_that_keeps_dying_fails_after_its_retries(server):
     with Raw(server.address) as raw:
         job = submit(raw, THREE_CHUNKS)
-        for attempt in range(2):  # the first run and its one retry
+        for _attempt in range(2):  # the first run and its one retry
             wait_job(raw, job, until=lambda s: s["state"] == "running" and job_processes(job))
             (pid,) = job_processes(job)
             os.kill(pid, signal.SIGKILL)
-            wait_until(lambda: not pid_alive(pid), 10, "the killed job process to be gone")
+            wait_until(lambda pid=pid: not pid_alive(pid), 10, "the killed job process to be gone")
         status = wait_job(raw, job)
         assert status["state"] == "failed" and status["restarts"] == 1, status
         assert "status -9" in status["message"]

@@ -21,8 +21,21 @@ import pytest
 
 from cw_client.protocol import MAX_MESSAGE_BYTES, pack, request, unpack
 from cw_server.service.replies import SESSION_REPLIES
-from tests.service.wire import (BUDGET, OFFSET, REFERENCE, TASK, ZERO, Episode, Raw, expect_error, new_id, raw_msgpack,
-                                reference_tar, tar_of, upload)
+from tests.service.wire import (
+    BUDGET,
+    OFFSET,
+    REFERENCE,
+    TASK,
+    ZERO,
+    Episode,
+    Raw,
+    expect_error,
+    new_id,
+    raw_msgpack,
+    reference_tar,
+    tar_of,
+    upload,
+)
 
 pytestmark = pytest.mark.timeout(240)
 

@@ -47,7 +47,8 @@ def test_an_action_stream_is_scored_by_the_same_code_into_the_same_record(client
     streamed = play_benchmark(client, REFERENCE_TASK, lambda obs, info: np.zeros(6, np.float32), name="zero", **SLICE)
     assert set(streamed) == set(planned) - {"planner"}
     assert [set(e) for e in streamed["episodes"]] == [set(e) for e in planned["episodes"]]
-    assert [(e["offset"], e["pair"]) for e in streamed["episodes"]] == [(e["offset"], e["pair"]) for e in planned["episodes"]]
+    assert ([(e["offset"], e["pair"]) for e in streamed["episodes"]]
+            == [(e["offset"], e["pair"]) for e in planned["episodes"]])
     assert set(streamed["per_offset"]["12"]) == set(planned["per_offset"]["12"])
     assert streamed["submission"]["kind"] == "action_stream" and streamed["provenance"]["checkpoint_sha256"] is None
     # the planner acts, the zero stream does not: their records and metrics differ

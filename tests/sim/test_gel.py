@@ -8,8 +8,10 @@ from cw_server.sim.tactile.gel import BoxShape, GelSpec, cast_rays
 SPEC = GelSpec()
 
 
-def _box(center, half, rotation=np.eye(3)) -> BoxShape:
-    return BoxShape(body=0, link=-1, center=np.array(center, float), rotation=rotation, half_extents=np.array(half, float))
+def _box(center, half, rotation: np.ndarray | None = None) -> BoxShape:
+    rotation = np.eye(3) if rotation is None else rotation
+    return BoxShape(body=0, link=-1, center=np.array(center, float), rotation=rotation,
+                    half_extents=np.array(half, float))
 
 
 def _about_y(degrees: float) -> np.ndarray:
@@ -26,7 +28,8 @@ def test_a_flat_face_in_front_of_the_gel_is_found_at_its_distance():
     np.testing.assert_allclose(hits.distance[:, covered], 0.0005, atol=1e-12)
     assert np.isinf(hits.distance[:, ~covered]).all()
     assert (hits.shape_index[:, covered] == 0).all() and (hits.shape_index[:, ~covered] == -1).all()
-    np.testing.assert_allclose(hits.normal[:, covered], np.broadcast_to([0.0, 0.0, -1.0], hits.normal[:, covered].shape))
+    np.testing.assert_allclose(hits.normal[:, covered],
+                               np.broadcast_to([0.0, 0.0, -1.0], hits.normal[:, covered].shape))
 
 
 def test_a_tilted_box_gives_a_sloped_distance_and_a_tilted_normal():
@@ -58,4 +61,5 @@ def test_boxes_beyond_reach_are_skipped_but_nearer_ones_are_not():
     xs, ys = SPEC.grid((10, 14))
     box = _box([0.0, 0.0, SPEC.surface_distance + 0.003 + 0.001], [0.02, 0.02, 0.001])  # face 3 mm away
     assert np.isinf(cast_rays(xs, ys, np.zeros(3), np.eye(3), [box], SPEC, False, reach=0.002).distance).all()
-    np.testing.assert_allclose(cast_rays(xs, ys, np.zeros(3), np.eye(3), [box], SPEC, False, reach=0.004).distance, 0.003)
+    np.testing.assert_allclose(cast_rays(xs, ys, np.zeros(3), np.eye(3), [box], SPEC, False, reach=0.004).distance,
+                               0.003)

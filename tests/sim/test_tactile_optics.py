@@ -71,7 +71,7 @@ def test_deeper_press_differs_more_from_background(optics: GelOptics) -> None:
     background = optics.background
     totals = [diff(optics.render(sphere_press(3.0, d)), background).sum()
               for d in (0.1, 0.25, 0.5, 1.0)]
-    assert all(a < b for a, b in zip(totals, totals[1:])), totals
+    assert all(a < b for a, b in zip(totals, totals[1:], strict=False)), totals
 
 
 def test_shading_depends_on_the_slope_direction(optics: GelOptics) -> None:

@@ -70,4 +70,5 @@ def test_the_expert_still_completes_inside_its_workspace(task_id, seed):
     # the box never confined the expert: its hand stayed at least 1 cm inside every face
     box = env.task.spec.workspace
     hands = np.array([state.ee_pose[:3] for state in episode.states])
-    assert np.all(hands.min(axis=0) > np.array(box.low) + 0.01) and np.all(hands.max(axis=0) < np.array(box.high) - 0.01)
+    assert (np.all(hands.min(axis=0) > np.array(box.low) + 0.01)
+            and np.all(hands.max(axis=0) < np.array(box.high) - 0.01))

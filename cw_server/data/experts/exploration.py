@@ -23,8 +23,8 @@ import numpy as np
 from cw_server.data.experts.insertion import rotation_vector
 from cw_server.sim.controller import ROTATION_PER_UNIT, TRANSLATION_PER_UNIT
 from cw_server.sim.world import TABLE_TOP_Z, World
-from cw_server.tasks.exploration import SearchTask, SortingTask
 from cw_server.tasks.base import hand_down
+from cw_server.tasks.exploration import SearchTask, SortingTask
 
 REACHED = 0.002  # m between the target and a waypoint
 CLOSE = 1.0

@@ -26,12 +26,13 @@ from pybullet_utils.bullet_client import BulletClient
 
 from cw_server.sim.frames import frame_pose, from_frame, rotation_matrix, to_frame
 from cw_server.sim.robot import Panda
-from cw_server.sim.world import World
 from cw_server.sim.tactile.force_field import TaxelKinematics, combined_friction, penalty_force_field
 from cw_server.sim.tactile.gel import BoxShape, GelSpec, box_shapes, cast_rays
 from cw_server.sim.tactile.optics import GelOptics
+from cw_server.sim.world import World
 
 AABB_MARGIN = 0.004  # m around the pad when looking for shapes that may touch it
+DEFAULT_GEL = GelSpec()
 
 
 @dataclass
@@ -46,7 +47,7 @@ class ContactSnapshot:
 class TactileSensor:
     """The sensor on one finger of `robot`."""
 
-    def __init__(self, world: World, finger: str, spec: GelSpec = GelSpec()) -> None:
+    def __init__(self, world: World, finger: str, spec: GelSpec = DEFAULT_GEL) -> None:
         self.world = world
         self.robot: Panda = world.robot
         self.client: BulletClient = world.client
