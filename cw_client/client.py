@@ -56,7 +56,7 @@ class Client:
         self._routing_id = b"cw-" + secrets.token_bytes(12)
         self._counter = itertools.count(1)
         self._probe_s = probe_s
-        self._context = zmq.Context.instance()
+        self._context: zmq.Context = zmq.Context.instance()
         self._socket: zmq.Socket | None = None
 
     # --- transport ---------------------------------------------------------------------
@@ -85,7 +85,7 @@ class Client:
         """Send one request and return its reply body; raises the reply's typed error, or
         DeadlineExceeded when no reply came after all retries."""
         if self._probe_s is not None:
-            self._probe()
+            self._probe(self._probe_s)
         request_id = self.next_id()
         frame = pack(request(op, body, request_id=request_id, session=session))
         for _attempt in range(self.retries + 1):
@@ -98,8 +98,8 @@ class Client:
         raise DeadlineExceeded(f"no reply from {self.address} to {op!r} (id {request_id}) within "
                                f"{self.timeout_s:g} s, {self.retries + 1} attempts")
 
-    def _probe(self) -> None:
-        probe_s, self._probe_s = self._probe_s, None
+    def _probe(self, probe_s: float) -> None:
+        self._probe_s = None
         request_id = self.next_id()
         timeout_s, self.timeout_s = self.timeout_s, probe_s
         try:
@@ -124,7 +124,7 @@ class Client:
         deadline = time.monotonic() + self.timeout_s
         while True:
             remaining_ms = (deadline - time.monotonic()) * 1000
-            if remaining_ms <= 0 or not sock.poll(remaining_ms, zmq.POLLIN):
+            if remaining_ms <= 0 or not sock.poll(int(remaining_ms), zmq.POLLIN):
                 return None
             reply = _decode_reply(sock.recv())
             if reply is not None and (reply.get("id") == request_id

@@ -149,7 +149,9 @@ def play_episode(client: Client, task: str, offset: int, pair: int, policy: Poli
             obs, _reward, terminated, truncated, step_info = env.step(policy(obs, info))
             info = {**info, **step_info}
             done = terminated or truncated
-        return env.close()
+        record = env.close()
+    assert record is not None, "a session that was reset always has a record"
+    return record
 
 
 def play_benchmark(client: Client, task: str, policy: Policy, *, offsets: list[int] | None = None,

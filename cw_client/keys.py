@@ -18,7 +18,7 @@ def server_public_key(value: str | bytes | os.PathLike) -> bytes:
     """The server's z85 public key from its text or from a .key / .key_secret file."""
     if isinstance(value, (str, bytes)) and len(value) == Z85_KEY_CHARS and not Path(os.fsdecode(value)).exists():
         return value.encode("ascii") if isinstance(value, str) else value
-    public, _ = zmq.auth.load_certificate(os.fspath(value))
+    public, _ = zmq.auth.load_certificate(os.fsdecode(value))
     return public
 
 

@@ -15,7 +15,7 @@ is counted (`sim_faults`), and is left out of the error statistics rather than a
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -81,7 +81,7 @@ def summarise_episodes(records: Iterable[dict], *, submission: dict, benchmark: 
              for s in seeds for o in offsets
              if any(r["seed"] == s and r["offset"] == o for r in records)}
     fields = list(next(iter(cells.values())))
-    per_offset = {}
+    per_offset: dict[str, dict[str, Any]] = {}
     for offset in offsets:
         by_seed = [cells[(s, offset)] for s in seeds if (s, offset) in cells]
         here = [r for r in records if r["offset"] == offset]
@@ -92,17 +92,18 @@ def summarise_episodes(records: Iterable[dict], *, submission: dict, benchmark: 
     per_seed = []
     for seed in seeds:
         seed_cells = {o: cells[(seed, o)] for o in offsets if (seed, o) in cells}
-        rates = [c["success_rate"] for c in seed_cells.values()]
+        rates = [cast(float, c["success_rate"]) for c in seed_cells.values()]  # never None: pairs > 0
         per_seed.append({"seed": seed, "success_rate": float(np.mean(rates)),
                          "per_offset": {str(o): c for o, c in seed_cells.items()}})
-    overall = {key: sum(v[key] for v in per_offset.values()) for key in ("pairs", "hard_pairs", "sim_faults")}
+    overall: dict[str, Any] = {key: sum(v[key] for v in per_offset.values())
+                               for key in ("pairs", "hard_pairs", "sim_faults")}
     for field in fields:
         # per seed: the equal-weight mean over offsets, then mean and std over seeds
         seed_means = []
         for seed in seeds:
             values = [cells[(seed, o)][field] for o in offsets if (seed, o) in cells]
-            values = [v for v in values if v is not None]
-            seed_means.append(float(np.mean(values)) if values else None)
+            present = [v for v in values if v is not None]
+            seed_means.append(float(np.mean(present)) if present else None)
         overall[field] = _mean_std(seed_means)
     return {
         "format": FORMAT,
@@ -154,7 +155,7 @@ def leaderboard(results: Iterable[dict]) -> list[dict]:
     latest: dict[str, dict[str, dict]] = {}
     for row in sorted(results, key=lambda r: (r.get("finished") or "", r["job"])):
         latest.setdefault(row["name"], {})[row["task"]] = row
-    board = []
+    board: list[dict[str, Any]] = []
     for name, by_task in latest.items():
         rows = list(by_task.values())
         offsets = sorted({o for r in rows for o in (r.get("per_offset") or {})}, key=int)

@@ -46,7 +46,7 @@ def encode_array(array: np.ndarray) -> dict:
     code = dtype_code(array.dtype)
     contiguous = np.ascontiguousarray(array, dtype=DTYPES[code])
     # a memoryview packs as bin without the extra copy .tobytes() would make
-    data = memoryview(contiguous).cast("B") if contiguous.size else b""
+    data = contiguous.data.cast("B") if contiguous.size else b""
     return {"dtype": code, "shape": list(array.shape), "data": data}
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,7 +29,7 @@ class Settings:
     server_key: str | None = None
 
 
-def load_settings(environ: dict | None = None, **given: str | None) -> Settings:
+def load_settings(environ: Mapping[str, str] | None = None, **given: str | None) -> Settings:
     """`given` (command-line values, None when absent) over the environment over the file."""
     environ = os.environ if environ is None else environ
     path = Path(environ.get("CW_CONFIG") or DEFAULT_CONFIG).expanduser()

@@ -188,8 +188,8 @@ class CEMPlanner:
     @property
     def mean(self) -> np.ndarray:
         """(N, H, A) current means (what the next plan warm-starts from)."""
-        self._require_reset()
-        return self._mean.numpy().copy()
+        _, mean = self._require_reset()
+        return mean.numpy().copy()
 
     # -- episodes ---------------------------------------------------------------------------
     def reset(self, goal_obs: Mapping[str, Any], *, seed: int | None = None, stream: int = 0) -> None:
@@ -247,8 +247,9 @@ class CEMPlanner:
         index = torch.tensor(rows)
         z = self.model.encode(obs)  # once per control step
         z0 = z.repeat_interleave(S, dim=0)  # (n * S, D), rows grouped by environment
-        goal = self._goal[index][:, None]  # (n, 1, P)
-        mean = self._warm_start(self._mean[index])
+        goals, means = self._require_reset()
+        goal = goals[index][:, None]  # (n, 1, P)
+        mean = self._warm_start(means[index])
         std = torch.full_like(mean, cfg.initial_std)
         initial_mean = mean.clone()
         generators = [self._generators[i] for i in rows]
@@ -266,7 +267,7 @@ class CEMPlanner:
             mean = m * mean + (1.0 - m) * elites.mean(dim=1)
             std = (m * std + (1.0 - m) * elites.std(dim=1, unbiased=False)).clamp_(min=cfg.min_std)
             iteration_costs[:, it] = elite_cost[:, 0]
-        self._mean[index] = mean
+        means[index] = mean
         return PlanResult(
             envs=tuple(rows), actions=mean[:, 0].numpy().astype(np.float32), cost=elite_cost[:, 0].numpy().copy(),
             elite_cost=elite_cost.mean(dim=1).numpy(), iteration_costs=iteration_costs.numpy(),
@@ -278,6 +279,8 @@ class CEMPlanner:
         tail = previous[:, -1:] if self.config.warm_start == "repeat" else torch.zeros_like(previous[:, -1:])
         return torch.cat([previous[:, 1:], tail], dim=1)
 
-    def _require_reset(self) -> None:
-        if self._goal is None:
+    def _require_reset(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The (goal, mean) tensors of the current episodes, set together by reset_batch."""
+        if self._goal is None or self._mean is None:
             raise RuntimeError("call reset(goal_obs) (or reset_batch) before planning")
+        return self._goal, self._mean
