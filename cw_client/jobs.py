@@ -12,9 +12,10 @@ import io
 import platform
 import tarfile
 import time
-from datetime import datetime, timezone
+from collections.abc import Callable
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -148,7 +149,9 @@ def play_episode(client: Client, task: str, offset: int, pair: int, policy: Poli
             obs, _reward, terminated, truncated, step_info = env.step(policy(obs, info))
             info = {**info, **step_info}
             done = terminated or truncated
-        return env.close()
+        record = env.close()
+    assert record is not None, "a session that was reset always has a record"
+    return record
 
 
 def play_benchmark(client: Client, task: str, policy: Policy, *, offsets: list[int] | None = None,
@@ -185,4 +188,4 @@ def play_benchmark(client: Client, task: str, policy: Policy, *, offsets: list[i
 
 
 def _now() -> str:
-    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+    return datetime.now(UTC).isoformat(timespec="seconds")

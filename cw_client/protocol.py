@@ -46,7 +46,7 @@ def encode_array(array: np.ndarray) -> dict:
     code = dtype_code(array.dtype)
     contiguous = np.ascontiguousarray(array, dtype=DTYPES[code])
     # a memoryview packs as bin without the extra copy .tobytes() would make
-    data = memoryview(contiguous).cast("B") if contiguous.size else b""
+    data = contiguous.data.cast("B") if contiguous.size else b""
     return {"dtype": code, "shape": list(array.shape), "data": data}
 
 
@@ -57,7 +57,8 @@ def decode_array(value: dict) -> np.ndarray:
         raise InvalidArgument(f"array dtype {code!r} is not allowed; allowed: {sorted(DTYPES)}")
     if (not isinstance(shape, (list, tuple)) or len(shape) > MAX_ARRAY_DIMS
             or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape)):
-        raise InvalidArgument(f"array shape must be a list of at most {MAX_ARRAY_DIMS} non-negative ints; got {shape!r}")
+        raise InvalidArgument(f"array shape must be a list of at most {MAX_ARRAY_DIMS} non-negative ints; "
+                              f"got {shape!r}")
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise InvalidArgument("array data must be msgpack bin (raw bytes)")
     dtype = DTYPES[code]
