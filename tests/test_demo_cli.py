@@ -6,7 +6,7 @@ import json
 from cw_server.cli.main import main
 from cw_server.paths import REFERENCE_CHECKPOINT
 
-REFERENCE_SHA256 = "2f3103a2031babd91784382629e1149b0b8f2ae538db99c1b96f8792385e24d0"
+REFERENCE_SHA256 = "2af909b37190902e43706d2bd3663696da2cbd5e4f35466a52458d15fbe1d8dd"
 
 
 def test_demo_scores_the_reference_through_a_live_server_and_stops_it(tmp_path, capsys):
