@@ -4,16 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cw_server import make_env
 from cw_server.sim.controller import ActionError
-
-
-@pytest.fixture
-def env():
-    env = make_env("insertion_usb", seed=0)
-    env.reset()
-    yield env
-    env.close()
 
 
 @pytest.mark.parametrize("action", [

@@ -15,14 +15,6 @@ from cw_server.tasks.registry import TASKS, make_task
 TRACKING = 0.005  # m: how far the measured hand may lag behind a target resting on a face
 
 
-@pytest.fixture
-def env():
-    env = make_env("insertion_usb", seed=0)
-    env.reset()
-    yield env
-    env.close()
-
-
 def test_a_push_outward_stops_at_the_face_and_slides_along_it(env):
     box = env.task.spec.workspace
     for _ in range(25):  # 25 cm of +x: far past the face
