@@ -33,6 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--job-threads", type=int, default=DEFAULTS.job_threads, help="torch threads per evaluation")
     parser.add_argument("--job-retries", type=int, default=DEFAULTS.job_retries,
                         help="automatic restarts of a job whose evaluation process died")
+    parser.add_argument("--reply-cache-bytes", type=int, default=DEFAULTS.reply_cache_bytes,
+                        help="bytes of replies kept for retries, all clients together")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -42,7 +44,8 @@ def run(args: argparse.Namespace) -> int:
         config = ServerConfig(bind=args.bind, state_dir=args.state_dir, max_sessions=args.max_sessions,
                               idle_timeout_s=args.idle_timeout, spare_workers=args.spare_workers,
                               job_parallel=args.job_parallel, job_threads=args.job_threads,
-                              job_retries=args.job_retries, auth_dir=args.auth, insecure=args.insecure, **settings)
+                              job_retries=args.job_retries, reply_cache_bytes=args.reply_cache_bytes,
+                              auth_dir=args.auth, insecure=args.insecure, **settings)
         server = Server(config)
     except (InsecureBind, ValueError, OSError) as error:
         print(f"cw-server serve: {error}", file=sys.stderr)
