@@ -52,7 +52,9 @@ def test_no_reply_after_all_retries_is_deadline_exceeded():
     with FakeServer(kind=zmq.ROUTER) as server, Client(server.address, timeout_s=0.1, retries=2) as client:
         with pytest.raises(errors.DeadlineExceeded) as caught:
             client.call("ping")
-        time.sleep(0.05)
+        deadline = time.monotonic() + 5.0  # the fake server's thread records the last try a moment later
+        while len(server.requests) < 3 and time.monotonic() < deadline:
+            time.sleep(0.01)
     assert caught.value.retryable
     assert len(server.requests) == 3 and len({r["id"] for r in server.requests}) == 1
 
