@@ -35,6 +35,8 @@ class FakeServer:
         self._stop = threading.Event()
         self._socket = zmq.Context.instance().socket(kind)
         self._socket.setsockopt(zmq.LINGER, 0)
+        if kind == zmq.ROUTER:  # as the real server: a client reconnecting with its routing id takes it over
+            self._socket.setsockopt(zmq.ROUTER_HANDOVER, 1)
         port = self._socket.bind_to_random_port("tcp://127.0.0.1")
         self.address = f"tcp://127.0.0.1:{port}"
         self._kind = kind
