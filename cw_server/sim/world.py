@@ -205,8 +205,8 @@ class World(Generic[SceneT]):
         )
 
     def set_state(self, state: SimState) -> None:
-        """Rebuild the world and put every quantity of `state` back: the same canonical
-        state the live run was in when `state` was read."""
+        """Rebuild the world and write every quantity of `state` back (Bullet's contact
+        cache is not among them: see the module docstring)."""
         template = self.get_state()
         if state.to_vector().shape != template.to_vector().shape:
             raise ValueError("state does not belong to this task (array sizes differ)")
