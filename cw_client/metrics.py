@@ -147,34 +147,3 @@ def table(summary: dict) -> str:
     rows.append(row("all", summary["overall"]))
     return "\n".join(rows)
 
-
-def leaderboard(results: Iterable[dict]) -> list[dict]:
-    """Rank submissions (grouped by name) by success averaged over the tasks they were
-    scored on, as the paper averages over tasks. Rows are the `results` op's; where a name
-    has several results for one task, the latest finished counts. Ties keep name order."""
-    latest: dict[str, dict[str, dict]] = {}
-    for row in sorted(results, key=lambda r: (r.get("finished") or "", r["job"])):
-        latest.setdefault(row["name"], {})[row["task"]] = row
-    board: list[dict[str, Any]] = []
-    for name, by_task in latest.items():
-        rows = list(by_task.values())
-        offsets = sorted({o for r in rows for o in (r.get("per_offset") or {})}, key=int)
-        board.append({
-            "name": name, "tasks": sorted(by_task), "success_rate": float(np.mean([r["success_rate"] for r in rows])),
-            "per_offset": {o: float(np.mean([r["per_offset"][o] for r in rows if o in (r.get("per_offset") or {})]))
-                           for o in offsets},
-            "checkpoints": sorted({r["checkpoint_sha256"] for r in rows}),
-        })
-    board.sort(key=lambda b: (-b["success_rate"], b["name"]))
-    return board
-
-
-def leaderboard_table(board: list[dict]) -> str:
-    """Plain-text leaderboard: rank, name, tasks covered, mean success and per offset."""
-    offsets = sorted({o for b in board for o in b["per_offset"]}, key=int)
-    head = f"{'rank':>4}  {'name':<24} {'tasks':>5} {'success':>8}" + "".join(f"{'@' + o:>7}" for o in offsets)
-    lines = [head]
-    for rank, b in enumerate(board, 1):
-        cells = "".join(f"{100 * b['per_offset'][o]:>6.1f}%" if o in b["per_offset"] else f"{'-':>7}" for o in offsets)
-        lines.append(f"{rank:>4}  {b['name'][:24]:<24} {len(b['tasks']):>5} {100 * b['success_rate']:>7.1f}%{cells}")
-    return "\n".join(lines)

@@ -1,28 +1,34 @@
-"""`cw results`: the finished checkpoint jobs, oldest first, then the leaderboard (names
-ranked by success averaged over tasks, cw_client.metrics.leaderboard)."""
+"""`cw results`: the leaderboards of the server's results store, one per comparable slice
+(split, benchmark version, task, offsets and pairs; cw_client.leaderboard): full-split
+boards first, partial slices listed apart. `--json` and `--csv` export the same boards."""
 from __future__ import annotations
 
 import argparse
+import json
 
-from cw_client.cli_commands.common import no_arguments, server_command
+from cw_client import leaderboard
+from cw_client.cli_commands.common import server_command
 from cw_client.client import Client
-from cw_client.metrics import leaderboard, leaderboard_table
+
+
+def _arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--split", default="dev", help="the benchmark split to show (default dev; 'all': every one)")
+    parser.add_argument("--task", default=None, help="only this task")
+    export = parser.add_mutually_exclusive_group()
+    export.add_argument("--json", action="store_true", help="print the boards as JSON")
+    export.add_argument("--csv", action="store_true", help="print one CSV line per entry")
 
 
 def _run(args: argparse.Namespace, client: Client) -> int:
-    results = client.results()["results"]
-    if not results:
-        print("no finished jobs")
-        return 0
-    print(f"{'job':<18} {'name':<20} {'task':<28} {'sha256':<12} {'success':>8} {'hard':>7}  finished")
-    for row in results:
-        hard = row.get("hard_success_rate")  # absent in records of servers before benchmark v2
-        hard_text = "-" if hard is None else f"{100 * hard:.1f}%"
-        print(f"{row['job']:<18} {row['name'][:20]:<20} {row['task']:<28} {row['checkpoint_sha256'][:12]:<12} "
-              f"{100 * row['success_rate']:>7.1f}% {hard_text:>7}  {row['finished']}")
-    print()
-    print(leaderboard_table(leaderboard(results)))
+    rows = client.results()["results"]
+    boards = leaderboard.boards(rows, split=None if args.split == "all" else args.split, task=args.task)
+    if args.json:
+        print(json.dumps({"boards": boards}, indent=2))
+    elif args.csv:
+        print(leaderboard.to_csv(boards), end="")
+    else:
+        print(leaderboard.table(boards))
     return 0
 
 
-COMMAND = server_command("list finished checkpoint jobs and the leaderboard", no_arguments, _run)
+COMMAND = server_command("show the leaderboards (ranked per comparable slice; --json, --csv)", _arguments, _run)

@@ -11,10 +11,23 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("job", help="job id, as `cw submit` printed it")
 
 
+def format_eta(seconds: float | None) -> str:
+    """'ETA 3m05s' ('ETA -' before the first episode of this run was timed)."""
+    if seconds is None:
+        return "ETA -"
+    hours, rest = divmod(int(round(seconds)), 3600)
+    minutes, seconds = divmod(rest, 60)
+    return f"ETA {hours}h{minutes:02d}m" if hours else f"ETA {minutes}m{seconds:02d}s"
+
+
 def progress_text(progress: dict) -> str:
-    """'3/12 episodes'; the total is '?' while the server has not planned the job yet."""
-    total = "?" if progress.get("total") is None else progress["total"]
-    return f"{progress['done']}/{total} episodes"
+    """'3/12 episodes, ETA 1m05s' (no ETA once done); the total is '?' while the server has
+    not planned the job yet."""
+    total = progress.get("total")
+    text = f"{progress['done']}/{'?' if total is None else total} episodes"
+    if total is not None and progress["done"] < total and "eta_s" in progress:
+        text += f", {format_eta(progress['eta_s'])}"
+    return text
 
 
 def format_status(status: dict) -> str:

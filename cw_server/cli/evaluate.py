@@ -1,10 +1,18 @@
-"""`cw-server evaluate`: score a checkpoint on held-out pairs locally, without a server."""
+"""`cw-server evaluate`: score a checkpoint on held-out pairs locally, without a server.
+
+Results are always written: to `--out`, by default to a folder named after the task, the
+checkpoint's sha256 and the spec (`cw_eval/<task>-<sha12>-<spec digest>`), so running the
+same command again resumes where a killed run stopped, and another spec never collides.
+"""
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
 import sys
 from pathlib import Path
 
+from cw_client.cli_commands.status import format_eta
 from cw_client.metrics import table
 from cw_server.data.pairs import OFFSETS
 from cw_server.eval.spec import EvaluationSpec
@@ -28,16 +36,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="candidate rollouts in bfloat16 (fast on AVX512-BF16 CPUs) or int8 (about 4x faster "
                              "GRU steps); see cw_server/planning/precision.py")
     parser.add_argument("--out", type=Path, default=None,
-                        help="folder for metrics_summary.json and episodes.jsonl; re-running resumes there")
+                        help="folder for metrics_summary.json and episodes.jsonl; re-running resumes there "
+                             f"(default: {DEFAULT_ROOT}/<task>-<checkpoint sha256>-<spec digest>)")
+
+
+DEFAULT_ROOT = Path("cw_eval")
+
+
+def default_out(checkpoint_sha256: str, spec: EvaluationSpec) -> Path:
+    """The folder a run of this checkpoint and spec writes to and resumes from."""
+    digest = hashlib.sha256(json.dumps(spec.to_dict(), sort_keys=True).encode()).hexdigest()[:8]
+    return DEFAULT_ROOT / f"{spec.task}-{checkpoint_sha256[:12]}-{digest}"
 
 
 def run(args: argparse.Namespace) -> int:
-    from cw_server.eval.evaluation import Progress, evaluate_checkpoint  # torch: only when evaluating
-    from cw_server.model.checkpoint import CheckpointError
+    from cw_server.eval.evaluation import evaluate_checkpoint  # torch: only when evaluating
+    from cw_server.eval.progress import Progress
+    from cw_server.model.checkpoint import CheckpointError, checkpoint_sha256
 
     def progress(p: Progress) -> None:
         last = p.last or {}
-        print(f"\r{p.done}/{p.total} episodes (last: offset {last.get('offset')}, "
+        print(f"\r{p.done}/{p.total} episodes, {format_eta(p.eta_s)} (last: offset {last.get('offset')}, "
               f"{'solved' if last.get('success') else 'not solved'} in {last.get('steps')} steps)",
               end="", file=sys.stderr, flush=True)
 
@@ -45,11 +64,14 @@ def run(args: argparse.Namespace) -> int:
         spec = EvaluationSpec(task=args.task, offsets=args.offsets, pairs_per_offset=args.pairs_per_offset,
                               seeds=args.seeds, envs=args.envs, threads=args.threads,
                               rollout_precision=args.rollout_precision)
-        summary = evaluate_checkpoint(args.checkpoint, spec, args.out, on_progress=progress)
-    except (CheckpointError, KeyError, ValueError, FileNotFoundError) as error:
+        out = args.out or default_out(checkpoint_sha256(args.checkpoint), spec)
+        summary = evaluate_checkpoint(args.checkpoint, spec, out, on_progress=progress)
+    except (CheckpointError, KeyError, ValueError, OSError) as error:
         print(f"cw-server evaluate: {error}", file=sys.stderr)
         return 2
+    assert summary is not None  # None only when a should_stop callback asked to stop; none is passed
     print(file=sys.stderr)
+    print(f"results in {out} (running the same command again resumes there)", file=sys.stderr)
     rate = summary["overall"]["success_rate"]["mean"]
     print(f"{args.task}: success {rate:.1%} (benchmark {summary['benchmark']['version']}, "
           f"checkpoint {summary['submission']['checkpoint_sha256'][:12]})")

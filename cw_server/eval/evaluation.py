@@ -10,7 +10,11 @@ Crash safety: with an output folder, every finished chunk of episodes is appende
 `episodes.jsonl` (flushed and fsynced) and a re-run with the same spec skips them, so a
 killed evaluation loses at most the chunk in flight. Chunks are the lockstep batches of
 `envs` consecutive pairs, so a resumed run plans exactly the batches an uninterrupted one
-does and ends with identical records.
+does and ends with identical records. Progress is reported per episode, with an ETA.
+
+The summary's `submission` names the checkpoint by its archive sha256 and by its content
+hash (cw_server.model.identity) with its modalities, latent size and parameter count;
+`benchmark` names the split (`dev`: the shipped pairs) and the benchmark version.
 """
 from __future__ import annotations
 
@@ -18,30 +22,23 @@ import json
 import os
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 
 from cw_client.jsonfile import write_json
 from cw_client.metrics import summarise_episodes
 from cw_server.data.pairs import read_manifest
-from cw_server.env import make_env
-from cw_server.eval.records import wire_record
+from cw_server.eval.players import CheckpointPlayer
+from cw_server.eval.progress import EtaClock, Progress
 from cw_server.eval.spec import EvaluationSpec
+from cw_server.eval.store import DEV_SPLIT
 from cw_server.model.checkpoint import load_checkpoint
-from cw_server.planning.cem import CEMConfig, CEMPlanner
-from cw_server.planning.runner import run_pairs_parallel
+from cw_server.model.identity import summarise as summarise_model
+from cw_server.planning.cem import CEMConfig
 from cw_server.provenance import now, software_versions
 
 EPISODES_FILE = "episodes.jsonl"
 SUMMARY_FILE = "metrics_summary.json"
 SPEC_FILE = "spec.json"
-
-
-@dataclass
-class Progress:
-    done: int
-    total: int
-    last: dict | None = field(default=None)
 
 
 def _read_episodes(path: Path) -> list[dict]:
@@ -85,56 +82,72 @@ def evaluate_checkpoint(checkpoint: str | os.PathLike, spec: EvaluationSpec, out
                         on_progress: Callable[[Progress], None] | None = None,
                         should_stop: Callable[[], bool] | None = None) -> dict | None:
     """The metrics summary of `checkpoint` on `spec`; written to out_dir/metrics_summary.json
-    when given. Returns None when `should_stop()` turned true between chunks (cancelled)."""
+    when given. `on_progress` hears of every finished episode. Returns None when
+    `should_stop()` turned true between chunks (cancelled)."""
     loaded = load_checkpoint(checkpoint)
     if loaded.task is not None and loaded.task != spec.task:
         raise ValueError(f"the checkpoint was trained for task {loaded.task!r}, not {spec.task!r}")
     started = now()
     clock = time.perf_counter()
     chunks = spec.chunks()
-    total = sum(len(pairs) for _, pairs in chunks)
     units = _prepare_folder(out_dir, spec, loaded.sha256) if out_dir is not None else {}
     finished = {u: rows for u, rows in units.items() if len(rows) == len(chunks[u][1])}
-    done = sum(len(rows) for rows in finished.values())
-    wire = spec.wire_indices()
-    selected = spec.pairs()
-    envs = [make_env(spec.task, modalities=loaded.model.config.modalities) for _ in range(min(spec.envs, total))]
+    eta = EtaClock(sum(len(rows) for rows in finished.values()), sum(len(pairs) for _, pairs in chunks))
+
+    def report(record: dict) -> None:
+        progress = eta.advance(1, record)
+        if on_progress is not None:
+            on_progress(progress)
+
+    player = CheckpointPlayer(loaded, spec)
     try:
         for unit, (seed, pairs) in enumerate(chunks):
             if unit in finished:
                 continue
             if should_stop is not None and should_stop():
                 return None
-            planner = CEMPlanner(loaded.model, CEMConfig(seed=seed, rollout_precision=spec.rollout_precision))
-            played = run_pairs_parallel(envs, planner, pairs, threads=spec.threads)
-            records = [wire_record(r, seed=seed, pair=wire[p.index]) for r, p in zip(played, pairs, strict=True)]
+            records = player.play(seed, pairs, on_record=report)
             finished[unit] = records
             if out_dir is not None:
                 _append_rows(out_dir / EPISODES_FILE, [{"unit": unit, "record": r} for r in records])
-            done += len(records)
-            if on_progress is not None:
-                on_progress(Progress(done=done, total=total, last=records[-1]))
     finally:
-        for env in envs:
-            env.close()
+        player.close()
     records = [r for unit in range(len(chunks)) for r in finished[unit]]
-    summary = summarise_episodes(
-        records,
-        submission={"kind": "checkpoint", "name": spec.name or loaded.sha256[:12], "checkpoint_sha256": loaded.sha256},
-        benchmark=benchmark_block(spec.task, spec.offsets, spec.pairs_per_offset,
-                                  {o: [wire[p.index] for p in selected if p.offset == o] for o in spec.offsets}))
-    summary["planner"] = {**CEMConfig(rollout_precision=spec.rollout_precision).to_dict(), "seeds": list(spec.seeds),
-                          "envs": spec.envs, "threads": spec.threads}
-    summary["provenance"] = provenance(started, time.perf_counter() - clock, checkpoint_sha256=loaded.sha256,
-                                       threads=spec.threads)
+    model = summarise_model(loaded)
+    summary = summarise(records, spec, submission={"kind": "checkpoint", "name": spec.name or loaded.sha256[:12],
+                                                   **model.to_dict()},
+                        planner=planner_settings(spec), started=started, seconds=time.perf_counter() - clock,
+                        checkpoint_sha256=loaded.sha256)
     if out_dir is not None:
         write_json(out_dir / SUMMARY_FILE, summary)
     return summary
 
 
+def planner_settings(spec: EvaluationSpec) -> dict:
+    """The `planner` block of a checkpoint's summary: CEM settings and how it was run."""
+    return {**CEMConfig(rollout_precision=spec.rollout_precision).to_dict(), "seeds": list(spec.seeds),
+            "envs": spec.envs, "threads": spec.threads}
+
+
+def summarise(records: list[dict], spec: EvaluationSpec, *, submission: dict, planner: dict, started: str,
+              seconds: float, checkpoint_sha256: str | None = None) -> dict:
+    """The metrics summary of `records` played on `spec` (cw_client.metrics, the code every
+    kind of submission is scored with) with what was played, how, and provenance."""
+    wire = spec.wire_indices()
+    selected = spec.pairs()
+    summary = summarise_episodes(
+        records, submission=submission,
+        benchmark=benchmark_block(spec.task, spec.offsets, spec.pairs_per_offset,
+                                  {o: [wire[p.index] for p in selected if p.offset == o] for o in spec.offsets}))
+    summary["planner"] = planner
+    summary["provenance"] = provenance(started, seconds, checkpoint_sha256=checkpoint_sha256, threads=spec.threads)
+    return summary
+
+
 def benchmark_block(task: str, offsets, pairs_per_offset: int | None, pairs: dict[int, list[int]]) -> dict:
     """The `benchmark` part of a summary: what exactly was played."""
-    return {"version": read_manifest()["benchmark_version"], "task": task, "offsets": [int(o) for o in offsets],
+    return {"version": read_manifest()["benchmark_version"], "split": DEV_SPLIT, "task": task,
+            "offsets": [int(o) for o in offsets],
             "pairs_per_offset": pairs_per_offset, "pairs": {str(o): [int(i) for i in v] for o, v in pairs.items()}}
 
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-from cw_server.data.pairs import OFFSETS, Pair, load_pairs
+from cw_server.data.pairs import OFFSETS, Pair, load_pairs, read_manifest
 from cw_server.planning.precision import ROLLOUT_PRECISIONS
 
 
@@ -62,3 +62,12 @@ class EvaluationSpec:
         """Global pair index -> its wire index (position within its offset)."""
         pairs = load_pairs(self.task)
         return {p.index: pairs.index_in_offset(p) for p in self.pairs()}
+
+
+def full_slice(task: str, pairs: dict) -> bool:
+    """True when `pairs` ({offset: wire pair indices}, as a summary's `benchmark.pairs`) is
+    every pair of every goal offset of the task: the only slice a leaderboard ranks."""
+    counts = read_manifest()["tasks"][task]["pairs_per_offset"]
+    played = {str(o): sorted(int(i) for i in v) for o, v in pairs.items()}
+    return set(played) == {str(o) for o in OFFSETS} and all(
+        played[str(o)] == list(range(int(counts[str(o)]))) for o in OFFSETS)

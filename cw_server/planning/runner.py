@@ -123,21 +123,21 @@ def run_pairs(env, planner, pairs: Iterable[Pair], *, threads: int | None = None
 def run_pairs_parallel(envs: Sequence, planner, pairs: Sequence[Pair], *, threads: int | None = None,
                        on_record: Callable[[EpisodeRecord], None] | None = None) -> list[EpisodeRecord]:
     """The pairs in chunks of len(envs), each chunk in lockstep with one `plan_batch` per
-    step over the environments still running. Records come back in the order of `pairs`."""
+    step over the environments still running. Records come back in the order of `pairs`;
+    `on_record` is called as each episode ends, in the order they end."""
     if not envs:
         raise ValueError("no environments")
     records: list[EpisodeRecord] = []
     with torch_threads(threads):
         for begin in range(0, len(pairs), len(envs)):
             chunk = list(pairs[begin : begin + len(envs)])
-            for record in _run_chunk(list(envs[: len(chunk)]), planner, chunk):
-                if on_record is not None:
-                    on_record(record)
-                records.append(record)
+            records += _run_chunk(list(envs[: len(chunk)]), planner, chunk, on_record)
     return records
 
 
-def _run_chunk(envs: list, planner, pairs: list[Pair]) -> list[EpisodeRecord]:
+def _run_chunk(envs: list, planner, pairs: list[Pair],
+               on_record: Callable[[EpisodeRecord], None] | None) -> list[EpisodeRecord]:
+    """One lockstep batch; `on_record` hears of each episode as it ends (progress per episode)."""
     records = [_record(pair) for pair in pairs]
     goals = [goal_observation(env, pair) for env, pair in zip(envs, pairs, strict=True)]
     start = time.perf_counter()
@@ -150,6 +150,9 @@ def _run_chunk(envs: list, planner, pairs: list[Pair]) -> list[EpisodeRecord]:
         record.goal_ms = goal_ms
         record.initial_errors = record.final_errors = _floats(info["errors"])
     active = [i for i, record in enumerate(records) if record.budget > 0]
+    for record in records:
+        if record.budget <= 0 and on_record is not None:
+            on_record(record)
     while active:
         start = time.perf_counter()
         actions = planner.plan_batch([observations[i] for i in active], envs=active)
@@ -161,5 +164,7 @@ def _run_chunk(envs: list, planner, pairs: list[Pair]) -> list[EpisodeRecord]:
             observations[i] = obs
             if not _log_step(records[i], costs[j], ms, actions[j], info, terminated, truncated):
                 still.append(i)
+            elif on_record is not None:
+                on_record(records[i])
         active = still
     return records

@@ -2,7 +2,10 @@
 
 Each job is a folder state_dir/jobs/<id>/ holding job.json (its state, rewritten
 atomically on every transition), checkpoint.tar, and what the evaluation writes there:
-spec.json, episodes.jsonl (appended per chunk), progress.json and metrics_summary.json.
+spec.json, episodes.jsonl (appended per chunk), progress.json (per episode, with an ETA)
+and metrics_summary.json. A finished job's submission, episodes and summary are recorded in
+the results store (cw_server.eval.store) before the job is marked done, and `results`
+reads the store, so batch entries and baselines are listed beside uploaded checkpoints.
 Jobs run in their own process (`python -m cw_server.service.job_worker FOLDER`), so a
 crash or a cancel kills nothing else. Killing the server loses no finished result: on
 start, queued and running jobs are queued again and resume from their episodes file.
@@ -17,15 +20,18 @@ import ctypes.util
 import json
 import secrets
 import signal
+import sqlite3
 import subprocess
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
+from typing import Any
 
 from cw_client.errors import Cancelled, FailedPrecondition, InvalidArgument, NotFound
 from cw_client.jsonfile import write_json
-from cw_server.eval.spec import EvaluationSpec
+from cw_server.eval.spec import EvaluationSpec, full_slice
+from cw_server.eval.store import DEV_SPLIT, JobRecord, ResultStore, StoreError, Submission
 from cw_server.provenance import now
 from cw_server.service.access import Caller, may_see
 from cw_server.service.limits import JobLimits, brief, is_int
@@ -50,9 +56,6 @@ class Job:
     started: str | None = None
     finished: str | None = None
     message: str | None = None
-    success_rate: float | None = None
-    hard_success_rate: float | None = None  # on pairs whose initial errors need skill (tasks.success)
-    per_offset: dict | None = None  # offset -> success rate (mean over seeds), for leaderboards
     owner: str | None = None  # the user who submitted it (None without authentication)
     published: bool = False  # listed by `results` for everyone, not only its owner
     restarts: int = 0  # automatic restarts after its process died
@@ -92,8 +95,8 @@ def spec_from_body(body: dict, task: str, threads: int, limits: JobLimits) -> Ev
     precision = body.get("rollout_precision", "float32")
     if not isinstance(precision, str):
         raise InvalidArgument("rollout_precision must be a string")
-    arguments = {"task": task, "pairs_per_offset": pairs, "threads": threads, "rollout_precision": precision,
-                 "name": name}
+    arguments: dict[str, Any] = {"task": task, "pairs_per_offset": pairs, "threads": threads,
+                                 "rollout_precision": precision, "name": name}
     for key in ("offsets", "seeds"):
         if ints(key) is not None:
             arguments[key] = ints(key)
@@ -109,24 +112,46 @@ def episodes(spec: EvaluationSpec) -> int:
     return len(spec.pairs()) * len(spec.seeds)
 
 
-class JobQueue:
-    """Durable job records plus at most `parallel` running evaluation processes."""
+JOB_FIELDS = {f.name for f in fields(Job)}
 
-    def __init__(self, directory: Path, *, parallel: int = 1, retries: int = 2) -> None:
+
+def store_entry(job: Job, summary: dict) -> tuple[JobRecord, Submission]:
+    """How a finished checkpoint job is described in the results store."""
+    benchmark, model = summary["benchmark"], summary["submission"]
+    record = JobRecord(id=job.id, task=job.task, benchmark_version=benchmark["version"],
+                       offsets=tuple(benchmark["offsets"]), pairs=benchmark["pairs"], seeds=tuple(summary["seeds"]),
+                       full=full_slice(job.task, benchmark["pairs"]), pairs_per_offset=benchmark["pairs_per_offset"],
+                       split=benchmark.get("split", DEV_SPLIT), planner=summary.get("planner", {}),
+                       published=job.published)
+    submission = Submission(kind="checkpoint", name=job.name, owner=job.owner, content_hash=model.get("content_hash"),
+                            archive_sha256=job.checkpoint_sha256, modalities=tuple(model.get("modalities", ())),
+                            latent_dim=model.get("latent_dim"), parameters=model.get("parameters"))
+    return record, submission
+
+
+class JobQueue:
+    """Durable job records plus at most `parallel` running evaluation processes; finished
+    jobs land in `store`."""
+
+    def __init__(self, directory: Path, store: ResultStore, *, parallel: int = 1, retries: int = 2) -> None:
         self.directory = directory
         self.directory.mkdir(parents=True, exist_ok=True)
+        self.store = store
         self.parallel, self.retries = parallel, retries
         self.jobs: dict[str, Job] = {}
         self.running: dict[str, subprocess.Popen] = {}
         self.stopping: list[tuple[subprocess.Popen, float]] = []  # cancelled processes, SIGTERM time
         for path in sorted(self.directory.glob("*/job.json")):
             try:
-                job = Job(**json.loads(path.read_text()))
-            except (ValueError, TypeError):
+                data = json.loads(path.read_text())
+                job = Job(**{k: v for k, v in data.items() if k in JOB_FIELDS})  # older records: fewer fields
+            except (ValueError, TypeError, AttributeError):
                 continue  # a folder left by a crash before its first record: nothing was promised
             if job.state == RUNNING:
                 job.state = QUEUED  # interrupted by a server stop: resume from its episodes file
                 self._save(job)
+            if job.state == DONE and not self.store.has_summary(job.id):
+                self._record(job)  # a state dir from before the store
             self.jobs[job.id] = job
 
     def folder(self, job_id: str) -> Path:
@@ -201,25 +226,27 @@ class JobQueue:
         if job.published != published:
             job.published = published
             self._save(job)
+            if self.store.has_job(job.id):
+                self.store.set_published(job.id, published)
         return {"job": job.id, "published": job.published}
 
     def results(self, caller: Caller) -> dict:
-        """Finished jobs: published ones for everyone, unpublished ones for their owner."""
-        done = [j for j in self.jobs.values() if j.state == DONE and (j.published or may_see(caller, j.owner))]
-        done.sort(key=lambda j: (j.finished or "", j.id))
-        return {"results": [{"job": j.id, "name": j.name, "task": j.task, "checkpoint_sha256": j.checkpoint_sha256,
-                             "success_rate": j.success_rate, "hard_success_rate": j.hard_success_rate,
-                             "per_offset": j.per_offset, "finished": j.finished,
-                             "owner": j.owner, "published": j.published}
-                            for j in done]}
+        """Every finished entry of the results store (checkpoint jobs, batch entries,
+        baselines): published ones for everyone, unpublished ones for their owner."""
+        return {"results": [row for row in self.store.entries() if row["published"] or may_see(caller, row["owner"])]}
+
+    def _record(self, job: Job) -> None:
+        summary = json.loads((self.folder(job.id) / "metrics_summary.json").read_text())
+        record, submission = store_entry(job, summary)
+        self.store.record_result(record, submission, summary, created=job.submitted, finished=job.finished or now())
 
     def _finish(self, job: Job, state: str, message: str | None) -> None:
         job.state, job.message, job.finished = state, message, now()
         if state == DONE:
-            summary = json.loads((self.folder(job.id) / "metrics_summary.json").read_text())
-            job.success_rate = summary["overall"]["success_rate"]["mean"]
-            job.hard_success_rate = summary["overall"]["hard_success_rate"]["mean"]
-            job.per_offset = {o: cell["success_rate"]["mean"] for o, cell in summary["per_offset"].items()}
+            try:
+                self._record(job)  # in the store before job.json says done: a crash in between re-plays nothing
+            except (StoreError, sqlite3.Error, OSError, ValueError, KeyError) as error:
+                job.state, job.message = FAILED, f"its results could not be stored: {error}"
         self._save(job)
 
     def tick(self) -> None:

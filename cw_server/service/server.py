@@ -44,6 +44,7 @@ from cw_client.protocol import (
     reply_ok,
     unpack,
 )
+from cw_server.eval.store import ResultStore
 from cw_server.service import intake
 from cw_server.service.access import Caller, may_see, object_id
 from cw_server.service.audit import AUDITED, AuditLog
@@ -110,7 +111,8 @@ class Server:
         state = Path(config.state_dir)
         self.uploads = UploadStore(state / "uploads", max_bytes=config.max_upload_bytes,
                                    chunk_bytes=config.upload_chunk_bytes)
-        self.jobs = JobQueue(state / "jobs", parallel=config.job_parallel, retries=config.job_retries)
+        self.store = ResultStore.in_state_dir(state)
+        self.jobs = JobQueue(state / "jobs", self.store, parallel=config.job_parallel, retries=config.job_retries)
         self.quotas = Quotas(config.quota, config.user_quotas)
         self.quotas.restore_submissions(self.jobs.jobs.values())
         self.audit = AuditLog(state / "audit.jsonl")
@@ -470,6 +472,7 @@ class Server:
         self.submissions.stop()
         self.jobs.stop()
         self.audit.close()
+        self.store.close()
         self.socket.close()
         if self.authenticator is not None:
             self.authenticator.stop()

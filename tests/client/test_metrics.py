@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from cw_client.metrics import ERROR_FIELDS, leaderboard, leaderboard_table, summarise_episodes, table
+from cw_client.metrics import ERROR_FIELDS, summarise_episodes, table
 
 
 def record(seed: int, offset: int, pair: int, success: bool, steps: int, error: float, cost=None, *,
@@ -99,20 +99,3 @@ def test_a_simulator_fault_is_a_counted_failure_kept_out_of_the_error_statistics
     assert everything_faulted["per_offset"]["12"]["object_position_m"]["mean"] is None
     assert "-" in table(everything_faulted)
 
-
-def test_leaderboard_averages_over_tasks_and_keeps_the_latest_result_per_task():
-    rows = [
-        {"job": "j1", "name": "a", "task": "t1", "success_rate": 0.2,
-         "per_offset": {"12": 0.4}, "checkpoint_sha256": "x", "finished": "1"},
-        {"job": "j2", "name": "a", "task": "t1", "success_rate": 0.6,
-         "per_offset": {"12": 0.8}, "checkpoint_sha256": "x", "finished": "2"},
-        {"job": "j3", "name": "a", "task": "t2", "success_rate": 0.0,
-         "per_offset": {"12": 0.0}, "checkpoint_sha256": "x", "finished": "3"},
-        {"job": "j4", "name": "b", "task": "t1", "success_rate": 0.5,
-         "per_offset": {"12": 0.5}, "checkpoint_sha256": "y", "finished": "4"},
-    ]
-    board = leaderboard(rows)
-    assert [b["name"] for b in board] == ["b", "a"]
-    assert board[1]["success_rate"] == pytest.approx(0.3) and board[1]["tasks"] == ["t1", "t2"]
-    assert board[1]["per_offset"]["12"] == pytest.approx(0.4)
-    assert leaderboard_table(board).splitlines()[1].split()[:2] == ["1", "b"]

@@ -154,7 +154,8 @@ def test_parallel_runner_equals_sequential(pairs):
     finally:
         for e in envs:
             e.close()
-    assert [r.pair_index for r in parallel] == [0, 100, 1] and seen == parallel
+    assert [r.pair_index for r in parallel] == [0, 100, 1]
+    assert sorted(map(id, seen)) == sorted(map(id, parallel))  # each record reported once, as its episode ends
     assert [r.steps for r in parallel] == [r.steps for r in sequential]
     for one, other in zip(sequential, parallel, strict=True):
         assert trajectory(one) == trajectory(other)

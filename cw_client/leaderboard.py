@@ -1,0 +1,136 @@
+"""Leaderboards that rank only what can be compared.
+
+Two success rates are comparable only when they were measured on the same pairs: the same
+split, benchmark version, task, goal offsets and pairs (a 2-pair, offset-12-only run is
+easier than a full four-offset one and says far less). So rows of the `results` op are
+grouped into boards by exactly that (`slice` is the server's digest of which pairs were
+played), and each board is ranked on its own. Boards on the full split (every pair of
+every offset, `full`) come first; boards on a partial slice are listed apart, after them.
+Every job is its own entry: a name submitted twice appears twice, nothing is replaced.
+
+Ranks are competition ranks ("1, 1, 3") on (success, hard-pair success): equal numbers get
+the same rank. Rows of servers from before the results store lack the slice fields; they
+are listed on a board of their own, as a partial slice of unknown extent.
+"""
+from __future__ import annotations
+
+import csv
+import io
+from collections.abc import Iterable
+from typing import Any
+
+OFFSET_COLUMNS = ("12", "24", "36", "48")
+CSV_FIELDS = ("task", "split", "benchmark_version", "slice", "full", "offsets", "pairs", "rank", "name", "kind",
+              "owner", "modalities", "success_rate", "hard_success_rate",
+              *(f"success_{o}" for o in OFFSET_COLUMNS), "seeds", "episodes", "content_hash", "checkpoint_sha256",
+              "job", "finished")
+
+
+def _board_key(row: dict) -> tuple:
+    return (row.get("split", "dev"), row.get("benchmark_version") or "?", row["task"], row.get("slice") or "?")
+
+
+def _rank_key(row: dict) -> tuple[float, float]:
+    hard = row.get("hard_success_rate")
+    return (-float(row["success_rate"]), -1.0 if hard is None else -float(hard))
+
+
+def _ranked(rows: list[dict]) -> list[dict]:
+    rows = sorted(rows, key=lambda r: (*_rank_key(r), r.get("finished") or "", r["job"]))
+    ranked, previous, rank = [], None, 0
+    for position, row in enumerate(rows, 1):
+        key = _rank_key(row)
+        if key != previous:
+            rank, previous = position, key
+        ranked.append({**row, "rank": rank})
+    return ranked
+
+
+def boards(rows: Iterable[dict], *, split: str | None = "dev", task: str | None = None) -> list[dict[str, Any]]:
+    """Rows of the `results` op as ranked boards (see the module docstring); `split` and
+    `task` filter (None: all)."""
+    groups: dict[tuple, list[dict]] = {}
+    for row in rows:
+        if (split is None or row.get("split", "dev") == split) and (task is None or row["task"] == task):
+            groups.setdefault(_board_key(row), []).append(row)
+    result = []
+    for (split_name, version, task_id, slice_id), members in groups.items():
+        first = members[0]
+        result.append({"task": task_id, "split": split_name, "benchmark_version": version, "slice": slice_id,
+                       "full": bool(first.get("full", False)), "offsets": first.get("offsets"),
+                       "pairs": first.get("pairs"), "entries": _ranked(members)})
+    result.sort(key=lambda b: (not b["full"], b["task"], b["benchmark_version"], -sum((b["pairs"] or {}).values()),
+                               b["slice"]))
+    return result
+
+
+def _pairs_text(pairs: dict | None) -> str:
+    if not pairs:
+        return "?"
+    counts = set(pairs.values())
+    if len(counts) == 1:
+        return f"{counts.pop()} pairs per offset"
+    return "pairs " + " ".join(f"{o}:{n}" for o, n in sorted(pairs.items(), key=lambda kv: int(kv[0])))
+
+
+def _modalities_text(row: dict) -> str:
+    return "+".join(row.get("modalities") or ()) or "-"
+
+
+def _percent(value: float | None) -> str:
+    return "-" if value is None else f"{100 * value:.1f}%"
+
+
+def board_title(board: dict) -> str:
+    offsets = ",".join(str(o) for o in board["offsets"]) if board["offsets"] else "?"
+    extent = "full split" if board["full"] else "partial slice"
+    return (f"{board['task']}  split {board['split']}  {board['benchmark_version']}  offsets {offsets}  "
+            f"{_pairs_text(board['pairs'])}  ({extent})")
+
+
+def table(board_list: list[dict]) -> str:
+    """Plain text: the full-split boards, then the partial slices under their own heading."""
+    if not board_list:
+        return "no finished results"
+    lines: list[str] = []
+    partial_heading = False
+    for board in board_list:
+        if not board["full"] and not partial_heading:
+            lines += ["", "Partial slices: listed apart, each ranked only against runs of the same pairs"]
+            partial_heading = True
+        entries = board["entries"]
+        name_width = max(20, *(len(e["name"][:32]) for e in entries))
+        modality_width = max(10, *(len(_modalities_text(e)) for e in entries))
+        lines += ["", board_title(board),
+                  f"{'rank':>4}  {'name':<{name_width}} {'kind':<10} {'modalities':<{modality_width}} "
+                  f"{'success':>8} {'hard':>7}" + "".join(f"{'@' + o:>7}" for o in OFFSET_COLUMNS)
+                  + f"  {'job':<18} finished"]
+        for e in entries:
+            per_offset = e.get("per_offset") or {}
+            cells = "".join(f"{_percent(per_offset.get(o)):>7}" for o in OFFSET_COLUMNS)
+            lines.append(f"{e['rank']:>4}  {e['name'][:32]:<{name_width}} {e.get('kind', 'checkpoint'):<10} "
+                         f"{_modalities_text(e):<{modality_width}} {_percent(e['success_rate']):>8} "
+                         f"{_percent(e.get('hard_success_rate')):>7}{cells}  {e['job']:<18} {e.get('finished')}")
+    return "\n".join(lines[1:])
+
+
+def to_csv(board_list: list[dict]) -> str:
+    """One line per entry, with its board's fields and rank (CSV_FIELDS)."""
+    out = io.StringIO()
+    writer = csv.DictWriter(out, fieldnames=CSV_FIELDS, lineterminator="\n")
+    writer.writeheader()
+    for board in board_list:
+        for e in board["entries"]:
+            per_offset = e.get("per_offset") or {}
+            writer.writerow({
+                "task": board["task"], "split": board["split"], "benchmark_version": board["benchmark_version"],
+                "slice": board["slice"], "full": board["full"],
+                "offsets": " ".join(str(o) for o in board["offsets"] or ()), "pairs": _pairs_text(board["pairs"]),
+                "rank": e["rank"], "name": e["name"], "kind": e.get("kind", "checkpoint"), "owner": e.get("owner"),
+                "modalities": _modalities_text(e), "success_rate": e["success_rate"],
+                "hard_success_rate": e.get("hard_success_rate"),
+                **{f"success_{o}": per_offset.get(o) for o in OFFSET_COLUMNS},
+                "seeds": " ".join(str(s) for s in e.get("seeds") or ()), "episodes": e.get("episodes"),
+                "content_hash": e.get("content_hash"), "checkpoint_sha256": e.get("checkpoint_sha256"),
+                "job": e["job"], "finished": e.get("finished")})
+    return out.getvalue()

@@ -1,0 +1,155 @@
+"""What `cw-server batch SPEC.toml` scores: submissions x tasks, on one slice and seeds.
+
+    name = "dev-baselines"        # part of every job's id: the same spec resumes, a new name adds entries
+    tasks = ["insertion_usb"]     # or "all": every task of the benchmark
+    offsets = [12, 24, 36, 48]    # default: all
+    pairs_per_offset = 5          # default: all (the full split, the only slice that is ranked)
+    seeds = [0]                   # planner seeds (and the random baseline's)
+    split = "dev"                 # the shipped pairs
+    envs = 4                      # lockstep environments per checkpoint chunk
+    threads = 2                   # torch threads
+    publish = true                # list the entries in everyone's `results`
+    owner = "maintainers"         # optional
+    baselines = ["zero", "hold", "random", "centroid", "replay"]   # or "all"
+
+    [[checkpoints]]
+    path = "assets/reference/insertion_usb_pointcloud_ff"   # relative to this file
+    name = "reference"
+    tasks = ["insertion_usb"]     # default: the checkpoint's own task (or the batch's tasks)
+    rollout_precision = "float32"
+
+Unknown keys are errors (a misspelt `pairs_per_ofset` must not silently mean "all pairs"),
+and every value is checked here, before anything is played. Stdlib only (tomllib).
+"""
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from cw_server.data.pairs import OFFSETS, read_manifest
+from cw_server.eval.baselines import BASELINES
+from cw_server.eval.spec import EvaluationSpec
+from cw_server.eval.store import DEV_SPLIT
+from cw_server.planning.precision import ROLLOUT_PRECISIONS
+
+SPLITS = (DEV_SPLIT,)
+TOP_LEVEL = {"name", "tasks", "offsets", "pairs_per_offset", "seeds", "split", "envs", "threads", "publish", "owner",
+             "baselines", "checkpoints"}
+CHECKPOINT_KEYS = {"path", "name", "tasks", "rollout_precision"}
+
+
+class BatchSpecError(ValueError):
+    """A batch spec that cannot be run as written."""
+
+
+@dataclass(frozen=True)
+class CheckpointEntry:
+    path: Path
+    name: str
+    tasks: tuple[str, ...] | None = None  # None: the checkpoint's own task, else the batch's
+    rollout_precision: str = "float32"
+
+
+@dataclass(frozen=True)
+class BatchSpec:
+    name: str
+    tasks: tuple[str, ...]
+    offsets: tuple[int, ...] = OFFSETS
+    pairs_per_offset: int | None = None
+    seeds: tuple[int, ...] = (0,)
+    split: str = DEV_SPLIT
+    envs: int = 4
+    threads: int = 2
+    publish: bool = True
+    owner: str | None = None
+    baselines: tuple[str, ...] = ()
+    checkpoints: tuple[CheckpointEntry, ...] = ()
+
+    def evaluation(self, task: str, *, name: str, rollout_precision: str = "float32") -> EvaluationSpec:
+        """The evaluation of one submission on one task (validated by EvaluationSpec)."""
+        return EvaluationSpec(task=task, offsets=self.offsets, pairs_per_offset=self.pairs_per_offset,
+                              seeds=self.seeds, envs=self.envs, threads=self.threads,
+                              rollout_precision=rollout_precision, name=name)
+
+
+def _type(value: Any, kind: type | tuple[type, ...], what: str) -> Any:
+    if not isinstance(value, kind) or isinstance(value, bool) and kind is int:
+        raise BatchSpecError(f"{what} must be {getattr(kind, '__name__', kind)}; got {value!r:.80}")
+    return value
+
+
+def _ints(value: Any, what: str) -> tuple[int, ...]:
+    _type(value, list, what)
+    return tuple(_type(v, int, f"each of {what}") for v in value)
+
+
+def _names(value: Any, known: list[str], what: str) -> tuple[str, ...]:
+    if value == "all":
+        return tuple(known)
+    names = tuple(_type(v, str, f"each of {what}") for v in _type(value, list, what))
+    unknown = [n for n in names if n not in known]
+    if unknown or len(set(names)) != len(names):
+        raise BatchSpecError(f"{what} must be distinct names of {known} (or \"all\"); got {list(names)}")
+    return names
+
+
+def _checkpoint(table: Any, folder: Path, tasks: list[str], index: int) -> CheckpointEntry:
+    where = f"checkpoints[{index}]"
+    _type(table, dict, where)
+    unknown = set(table) - CHECKPOINT_KEYS
+    if unknown:
+        raise BatchSpecError(f"{where} does not take {sorted(unknown)}; its keys are {sorted(CHECKPOINT_KEYS)}")
+    if "path" not in table or "name" not in table:
+        raise BatchSpecError(f"{where} needs a path and a name")
+    path = Path(_type(table["path"], str, f"{where}.path"))
+    precision = _type(table.get("rollout_precision", "float32"), str, f"{where}.rollout_precision")
+    if precision not in ROLLOUT_PRECISIONS:
+        raise BatchSpecError(f"{where}.rollout_precision must be one of {ROLLOUT_PRECISIONS}")
+    return CheckpointEntry(path=path if path.is_absolute() else folder / path,
+                           name=_type(table["name"], str, f"{where}.name"),
+                           tasks=None if "tasks" not in table else _names(table["tasks"], tasks, f"{where}.tasks"),
+                           rollout_precision=precision)
+
+
+def load_batch_spec(path: str | Path) -> BatchSpec:
+    """The spec in the TOML file at `path`; BatchSpecError for anything malformed."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as error:
+        raise BatchSpecError(f"{path} is not valid TOML: {error}") from None
+    unknown = set(data) - TOP_LEVEL
+    if unknown:
+        raise BatchSpecError(f"{path} has unknown keys {sorted(unknown)}; known: {sorted(TOP_LEVEL)}")
+    if "name" not in data or "tasks" not in data:
+        raise BatchSpecError(f"{path} needs a name and tasks")
+    known_tasks = sorted(read_manifest()["tasks"])
+    split = _type(data.get("split", DEV_SPLIT), str, "split")
+    if split not in SPLITS:
+        raise BatchSpecError(f"split {split!r} is not available here; splits: {list(SPLITS)}")
+    pairs = data.get("pairs_per_offset")
+    spec = BatchSpec(
+        name=_type(data["name"], str, "name"), tasks=_names(data["tasks"], known_tasks, "tasks"),
+        offsets=_ints(data.get("offsets", list(OFFSETS)), "offsets"),
+        pairs_per_offset=None if pairs is None else _type(pairs, int, "pairs_per_offset"),
+        seeds=_ints(data.get("seeds", [0]), "seeds"), split=split, envs=_type(data.get("envs", 4), int, "envs"),
+        threads=_type(data.get("threads", 2), int, "threads"),
+        publish=_type(data.get("publish", True), bool, "publish"),
+        owner=None if data.get("owner") is None else _type(data["owner"], str, "owner"),
+        baselines=_names(data.get("baselines", []), list(BASELINES), "baselines"),
+        checkpoints=tuple(_checkpoint(t, path.parent, known_tasks, i)
+                          for i, t in enumerate(_type(data.get("checkpoints", []), list, "checkpoints"))))
+    if not spec.tasks:
+        raise BatchSpecError(f"{path} names no tasks")
+    if not spec.baselines and not spec.checkpoints:
+        raise BatchSpecError(f"{path} names no baselines and no checkpoints: nothing to score")
+    names = list(spec.baselines) + [c.name for c in spec.checkpoints]
+    if len(set(names)) != len(names):
+        raise BatchSpecError(f"submission names must be distinct within a batch; got {names}")
+    try:
+        spec.evaluation(spec.tasks[0], name=spec.name)  # offsets, pairs, seeds, envs, threads
+    except ValueError as error:
+        raise BatchSpecError(f"{path}: {error}") from None
+    return spec

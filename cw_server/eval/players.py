@@ -1,0 +1,116 @@
+"""Who plays a chunk of benchmark pairs: a checkpoint's planner or a built-in baseline.
+
+A player turns one unit of an evaluation (a planner seed and a lockstep batch of pairs,
+`EvaluationSpec.chunks`) into the protocol's episode records. `evaluate_checkpoint` (one
+checkpoint job) and batch scoring (many submissions) both play through these, so a job
+and a batch entry of the same checkpoint and spec get the same records.
+
+`on_record` is called as each episode ends (with its wire record), for progress per
+episode; persistence stays per unit, so a resumed run plans exactly the batches an
+uninterrupted one does.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Protocol, cast
+
+import numpy as np
+
+from cw_server.data.pairs import Pair, load_pairs
+from cw_server.env import make_env
+from cw_server.eval.baselines import BASELINES
+from cw_server.eval.records import wire_record
+from cw_server.eval.spec import EvaluationSpec
+from cw_server.eval.stream import StreamEpisode
+from cw_server.model.checkpoint import LoadedCheckpoint, load_checkpoint
+from cw_server.model.identity import content_hash
+from cw_server.planning.cem import CEMConfig, CEMPlanner, PlanningModel
+from cw_server.planning.runner import run_pairs_parallel
+from cw_server.sim.state import SimState
+
+OnRecord = Callable[[dict], None]
+
+
+class Player(Protocol):
+    def play(self, seed: int, pairs: Sequence[Pair], on_record: OnRecord | None = None) -> list[dict]: ...
+
+    def close(self) -> None: ...
+
+
+class CheckpointPlayer:
+    """CEM planning with a loaded checkpoint in `spec.envs` lockstep environments."""
+
+    def __init__(self, loaded: LoadedCheckpoint, spec: EvaluationSpec) -> None:
+        self.loaded, self.spec = loaded, spec
+        self.wire = spec.wire_indices()
+        count = min(spec.envs, len(spec.pairs()))
+        self.envs = [make_env(spec.task, modalities=loaded.config.modalities) for _ in range(count)]
+
+    def play(self, seed: int, pairs: Sequence[Pair], on_record: OnRecord | None = None) -> list[dict]:
+        config = CEMConfig(seed=seed, rollout_precision=self.spec.rollout_precision)
+        planner = CEMPlanner(cast(PlanningModel, self.loaded.model), config)
+        report = None
+        if on_record is not None:
+            def report(record) -> None:
+                on_record(wire_record(record, seed=seed, pair=self.wire[record.pair_index]))
+        played = run_pairs_parallel(self.envs, planner, list(pairs), threads=self.spec.threads, on_record=report)
+        return [wire_record(r, seed=seed, pair=self.wire[p.index]) for r, p in zip(played, pairs, strict=True)]
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+
+class BaselinePlayer:
+    """A named baseline (baselines.BASELINES) played as an action stream, one episode after
+    another, through the same episode recorder as a client's session. Its generator is
+    seeded by (seed, pair), so every episode's actions are fixed whatever else runs."""
+
+    def __init__(self, name: str, task: str) -> None:
+        if name not in BASELINES:
+            raise KeyError(f"no baseline {name!r}; known: {sorted(BASELINES)}")
+        self.baseline, self.task = BASELINES[name], task
+        self.pairs = load_pairs(task)
+
+    def play(self, seed: int, pairs: Sequence[Pair], on_record: OnRecord | None = None) -> list[dict]:
+        records = []
+        for pair in pairs:
+            record = self.play_one(seed, pair)
+            if on_record is not None:
+                on_record(record)
+            records.append(record)
+        return records
+
+    def play_one(self, seed: int, pair: Pair) -> dict:
+        episode = StreamEpisode(self.task, pair.offset, self.pairs.index_in_offset(pair),
+                                self.baseline.modalities, seed=seed)
+        try:
+            first = episode.reset()
+            initial = SimState.from_vector(pair.initial_state, like=episode.env.get_state())
+            rng = np.random.default_rng([seed, pair.index])
+            policy = self.baseline.make(pair, initial, first["goal_obs"], rng)
+            obs, t, done = first["obs"], 0, pair.budget <= 0
+            while not done:
+                result = episode.step(policy(t, obs))
+                obs, t, done = result["obs"], t + 1, result["done"]
+            record = episode.wire_record()
+        finally:
+            episode.close()
+        assert record is not None  # reset made one
+        return record
+
+    def close(self) -> None:
+        """Nothing to release: every episode closes its own environment."""
+
+
+def make_player(kind: str, source: str, spec: EvaluationSpec, *, expected_content_hash: str | None = None) -> Player:
+    """The player of a baseline (`source`: its name) or a checkpoint (`source`: its path,
+    refused unless its content hash is the expected one: the file must be what was planned)."""
+    if kind == "baseline":
+        return BaselinePlayer(source, spec.task)
+    if kind != "checkpoint":
+        raise ValueError(f"no player for submissions of kind {kind!r}")
+    loaded = load_checkpoint(source)
+    if expected_content_hash is not None and content_hash(loaded) != expected_content_hash:
+        raise ValueError(f"checkpoint {source} changed: its content hash is not the planned {expected_content_hash}")
+    return CheckpointPlayer(loaded, spec)
