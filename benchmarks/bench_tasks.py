@@ -28,6 +28,8 @@ from cw_server.data.pairs import EXPERT_NOISE, OFFSETS, load_pairs, play_pair
 from cw_server.data.rollout import run_expert_episode
 from cw_server.data.splits import Split, episode_seed
 from cw_server.eval.baselines import BASELINES
+
+BLIND = ("zero", "hold", "random")  # the baselines that need no observation (replay is measured above)
 from cw_server.sim.state import SimState
 from cw_server.tasks.registry import TASKS
 
@@ -55,7 +57,7 @@ def _pairs(task_id: str, baseline_pairs: int) -> dict:
     env = make_env(task_id)
     rng = np.random.default_rng(0)
     replayed, at_start, baseline_total = 0, 0, 0
-    solved = {name: 0 for name in BASELINES}
+    solved = {name: 0 for name in BLIND}
     try:
         like = env.get_state()
         for pair in pairs:
@@ -66,8 +68,9 @@ def _pairs(task_id: str, baseline_pairs: int) -> dict:
             for pair in pairs.with_offset(offset)[:baseline_pairs]:
                 baseline_total += 1
                 initial = SimState.from_vector(pair.initial_state, like=like)
-                for name, make_policy in BASELINES.items():
-                    solved[name] += play_pair(env, pair, make_policy(pair, initial, rng))[0]
+                for name in BLIND:
+                    policy = BASELINES[name].make(pair, initial, {}, rng)
+                    solved[name] += play_pair(env, pair, lambda t, policy=policy: policy(t, {}))[0]
     finally:
         env.close()
     return {"pairs": len(pairs), "replay_rate": replayed / len(pairs), "baseline_pairs": baseline_total,
@@ -91,12 +94,12 @@ def main() -> None:
     with ProcessPoolExecutor(args.workers) as pool:
         results = dict(pool.map(_measure, jobs))
     print(f"{'task':<28}{'expert':>8}{'len mean':>9}{'min-max':>9}{'steps/s':>9}{'replay':>8}"
-          + "".join(f"{name:>8}" for name in BASELINES) + f"{'at t=0':>7}")
+          + "".join(f"{name:>8}" for name in BLIND) + f"{'at t=0':>7}")
     for task_id in task_ids:
         r = results[task_id]
         print(f"{task_id:<28}{r['expert_rate']:>8.0%}{r['length_mean']:>9.0f}{r['length_min']:>5}-{r['length_max']:<3}"
               f"{r['steps_per_s']:>9.0f}{r['replay_rate']:>8.1%}"
-              + "".join(f"{r[name + '_rate']:>8.0%}" for name in BASELINES) + f"{r['solved_at_start']:>7}")
+              + "".join(f"{r[name + '_rate']:>8.0%}" for name in BLIND) + f"{r['solved_at_start']:>7}")
     print(f"(expert over {args.seeds} training seeds per task with noise {EXPERT_NOISE}; replay over all pairs; "
           f"baselines over {args.baseline_pairs} pairs per offset; steps/s on one core per worker, "
           f"{args.workers} workers)")

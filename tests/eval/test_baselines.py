@@ -2,10 +2,12 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from cw_server import make_env
 from cw_server.data.pairs import load_pairs, play_pair
-from cw_server.eval.baselines import BASELINES
+from cw_server.eval.baselines import BASELINES, centroid_difference
+from cw_server.eval.players import BaselinePlayer
 from cw_server.sim.state import SimState
 
 
@@ -19,12 +21,18 @@ def _closed_grip_pair(task_id: str):
     raise AssertionError("no pair starts with a closed gripper")
 
 
+def _blind(name: str, pair, initial, seed: int = 0):
+    """A baseline that needs no observation, as `play_pair`'s policy(t)."""
+    policy = BASELINES[name].make(pair, initial, {}, np.random.default_rng(seed))
+    return lambda t: policy(t, {})
+
+
 def test_hold_keeps_a_grasp_that_zero_actions_let_go():
     env, pair, initial = _closed_grip_pair("disassembly_barbed_spike")
     try:
         openings = {}
         for name in ("zero", "hold"):
-            play_pair(env, pair, BASELINES[name](pair, initial, np.random.default_rng(0)), steps=5)
+            play_pair(env, pair, _blind(name, pair, initial), steps=5)
             openings[name] = env.world.robot.finger_positions().mean()
             np.testing.assert_allclose(env.get_state().ee_pose[:3], initial.ee_pose[:3], atol=0.01)
         assert openings["zero"] > openings["hold"] + 0.005  # zero opens each finger towards 20 mm
@@ -38,9 +46,57 @@ def test_random_is_seeded_and_moves_the_arm():
     try:
         ends = []
         for _ in range(2):
-            play_pair(env, pair, BASELINES["random"](pair, initial, np.random.default_rng(3)), steps=5)
+            play_pair(env, pair, _blind("random", pair, initial, seed=3), steps=5)
             ends.append(env.get_state().to_vector())
         np.testing.assert_array_equal(ends[0], ends[1])
         assert np.linalg.norm(env.get_state().ee_pose[:3] - initial.ee_pose[:3]) > 1e-3
     finally:
         env.close()
+
+
+def test_centroid_difference_ignores_shared_points_and_measures_the_moved_ones():
+    rng = np.random.default_rng(0)
+    static = rng.uniform([0.3, -0.1, 0.0], [0.6, 0.1, 0.02], (600, 3))  # the socket and the table edge
+    part = rng.uniform([0.45, -0.01, 0.08], [0.47, 0.01, 0.10], (200, 3))  # 2 cm above the rest
+    shift = np.array([0.0, 0.03, -0.04])
+    now, goal = np.concatenate([static, part]), np.concatenate([static, part + shift])
+    np.testing.assert_allclose(centroid_difference(now, goal), shift, atol=1e-12)
+    assert not centroid_difference(now, now).any()  # nothing to do at the goal
+    whole = goal.mean(axis=0) - now.mean(axis=0)
+    assert np.linalg.norm(whole) < 0.3 * np.linalg.norm(shift)  # what the plain centroids would say
+
+
+def test_the_centroid_servo_moves_towards_the_goal_and_beats_random():
+    """On a seeded slice (the first three offset-12 pairs of insertion_usb) the servo, which
+    sees only point clouds, brings the end effector nearer its goals than it started and
+    solves more pairs than random actions."""
+    pairs = load_pairs("insertion_usb").with_offset(12)[:3]
+    played = {name: BaselinePlayer(name, "insertion_usb").play(0, pairs) for name in ("centroid", "random")}
+
+    def mean(name: str, key: str) -> float:
+        return float(np.mean([r[key]["ee_position_m"] for r in played[name]]))
+
+    assert mean("centroid", "final_errors") < mean("centroid", "initial_errors")
+    assert mean("centroid", "final_errors") < mean("random", "final_errors")
+    assert sum(r["success"] for r in played["centroid"]) > sum(r["success"] for r in played["random"])
+
+
+def test_the_centroid_servo_never_reads_the_held_out_actions():
+    pair = load_pairs("insertion_usb").with_offset(12)[0]
+    scrambled = type(pair)(**{**pair.__dict__, "actions": np.random.default_rng(1).uniform(-1, 1, pair.actions.shape)})
+    cloud = np.random.default_rng(2).uniform(0, 0.1, (1024, 6)).astype(np.float32)
+    goal = {"pointcloud": cloud + np.float32(0.02)}
+    initial = SimState.from_vector(pair.initial_state, like=make_env("insertion_usb").get_state())
+    actions = [BASELINES["centroid"].make(p, initial, goal, np.random.default_rng(0))(0, {"pointcloud": cloud})
+               for p in (pair, scrambled)]
+    np.testing.assert_array_equal(actions[0], actions[1])
+    assert actions[0][:3].min() > 0  # towards the goal cloud, which lies +2 cm on every axis
+
+
+@pytest.mark.parametrize("task_id", ["insertion_usb", "disassembly_lidded_loose"])
+def test_replay_reaches_the_goal(task_id):
+    pairs = load_pairs(task_id)
+    chosen = [pairs.with_offset(12)[0], pairs.with_offset(48)[0]]
+    records = BaselinePlayer("replay", task_id).play(0, chosen)
+    assert all(r["success"] for r in records), records
+    assert all(r["steps"] <= pair.offset for r, pair in zip(records, chosen, strict=True))

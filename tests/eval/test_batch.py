@@ -1,0 +1,117 @@
+"""Batch scoring: a SIGKILLed batch resumes without losing or duplicating an episode and
+ends with the summaries of an uninterrupted run; the spec is checked before anything runs."""
+from __future__ import annotations
+
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from cw_server.eval.batch_spec import BatchSpecError, load_batch_spec
+from cw_server.eval.store import STORE_FILE, ResultStore
+from tests.service.wire import wait_until
+
+ROOT = Path(__file__).resolve().parents[2]
+pytestmark = pytest.mark.timeout(300)
+
+SPEC = """
+name = "kill-test"
+tasks = ["insertion_usb"]
+offsets = [12]
+pairs_per_offset = 2
+seeds = [0, 1]
+envs = 1
+threads = 1
+baselines = ["random", "hold"]
+"""
+EPISODES = 2 * 2 * 2  # baselines x pairs x seeds
+
+
+def batch(spec: Path, state: Path, **kwargs) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "cw_server.cli.main", "batch", str(spec), "--state-dir", str(state)],
+                            cwd=ROOT, env={**os.environ, "OMP_NUM_THREADS": "1"}, text=True, **kwargs)
+
+
+def stored(state: Path) -> int:
+    path = state / STORE_FILE
+    if not path.exists():
+        return 0
+    db = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=10)
+    try:
+        return db.execute("SELECT COUNT(*) FROM episodes").fetchone()[0]
+    except sqlite3.OperationalError:  # the schema is not written yet
+        return 0
+    finally:
+        db.close()
+
+
+def contents(state: Path) -> dict:
+    with ResultStore.in_state_dir(state) as store:
+        jobs = [row["job"] for row in store.entries()]
+        return {job: {"episodes": store.episodes(job),
+                      "summary": {k: v for k, v in store.summary(job).items() if k != "provenance"}}
+                for job in jobs}
+
+
+def test_a_killed_batch_resumes_to_the_records_and_summaries_of_an_uninterrupted_one(tmp_path):
+    spec = tmp_path / "batch.toml"
+    spec.write_text(SPEC)
+    whole = batch(spec, tmp_path / "whole", stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    out, err = whole.communicate(timeout=240)
+    assert whole.returncode == 0, err
+    assert "random" in out and "hold" in out and "partial slice" in out  # the ranked table
+    assert f"{EPISODES}/{EPISODES} episodes" in err and "ETA" in err
+
+    cut = batch(spec, tmp_path / "cut", stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        wait_until(lambda: stored(tmp_path / "cut") >= 2, 240, "the batch to store its first episodes",
+                   interval_s=0.02)
+    finally:
+        cut.send_signal(signal.SIGKILL)
+        cut.wait(30)
+    at_kill = stored(tmp_path / "cut")
+    assert 2 <= at_kill < EPISODES, "killed mid-run"
+
+    resumed = batch(spec, tmp_path / "cut", stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    out, err = resumed.communicate(timeout=240)
+    assert resumed.returncode == 0, err
+    assert f"{EPISODES} episodes, {at_kill} already in" in err  # nothing committed was lost ...
+    assert f"  {at_kill + 1}/{EPISODES} episodes" in err  # ... or played again
+    assert f"  {at_kill}/{EPISODES} episodes" not in err
+    assert stored(tmp_path / "cut") == EPISODES
+    assert contents(tmp_path / "cut") == contents(tmp_path / "whole")
+
+    again = batch(spec, tmp_path / "cut", stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    _, err = again.communicate(timeout=240)
+    assert again.returncode == 0 and "0 units to play" in err  # a finished batch plays nothing
+    assert stored(tmp_path / "cut") == EPISODES
+
+
+@pytest.mark.parametrize("text, message", [
+    ('name = "x"\ntasks = ["insertion_usb"]\nbaselines = ["zero"]\npairs_per_ofset = 2', "unknown keys"),
+    ('name = "x"\ntasks = ["no_such_task"]\nbaselines = ["zero"]', "tasks must be"),
+    ('name = "x"\ntasks = "all"\nbaselines = ["oracle"]', "baselines must be"),
+    ('name = "x"\ntasks = "all"', "nothing to score"),
+    ('name = "x"\ntasks = "all"\nbaselines = ["zero"]\nsplit = "test"', "split 'test' is not available"),
+    ('name = "x"\ntasks = "all"\nbaselines = ["zero"]\noffsets = [13]', "offsets must be"),
+    ('name = "x"\ntasks = "all"\nbaselines = ["zero"]\n[[checkpoints]]\npath = "a"', "needs a path and a name"),
+    ('name = "x"\ntasks = "all"\nbaselines = ["zero"]\n[[checkpoints]]\npath = "a"\nname = "zero"', "distinct"),
+    ('name = "x"\ntasks = ["insertion_usb"', "not valid TOML"),
+])
+def test_a_bad_spec_is_refused_before_anything_runs(tmp_path, text, message):
+    spec = tmp_path / "batch.toml"
+    spec.write_text(text)
+    with pytest.raises(BatchSpecError, match=message):
+        load_batch_spec(spec)
+
+
+def test_a_spec_resolves_checkpoint_paths_next_to_it_and_expands_all(tmp_path):
+    spec = tmp_path / "batch.toml"
+    spec.write_text('name = "x"\ntasks = "all"\nbaselines = "all"\n[[checkpoints]]\npath = "ref"\nname = "r"\n')
+    loaded = load_batch_spec(spec)
+    assert len(loaded.tasks) == 12 and loaded.baselines == ("zero", "hold", "random", "centroid", "replay")
+    assert loaded.checkpoints[0].path == tmp_path / "ref" and loaded.pairs_per_offset is None
