@@ -69,7 +69,8 @@ def _pairs_text(pairs: dict | None) -> str:
         return "?"
     counts = set(pairs.values())
     if len(counts) == 1:
-        return f"{counts.pop()} pairs per offset"
+        count = counts.pop()
+        return f"{count} pair{'' if count == 1 else 's'} per offset"
     return "pairs " + " ".join(f"{o}:{n}" for o, n in sorted(pairs.items(), key=lambda kv: int(kv[0])))
 
 

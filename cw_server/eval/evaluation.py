@@ -10,7 +10,9 @@ Crash safety: with an output folder, every finished chunk of episodes is appende
 `episodes.jsonl` (flushed and fsynced) and a re-run with the same spec skips them, so a
 killed evaluation loses at most the chunk in flight. Chunks are the lockstep batches of
 `envs` consecutive pairs, so a resumed run plans exactly the batches an uninterrupted one
-does and ends with identical records. Progress is reported per episode, with an ETA.
+does and ends with identical records. Progress is reported per episode, with an ETA; a
+chunk's last episode is reported after the chunk is saved, so a progress count that
+reaches a chunk's end never promises an episode a kill could still lose.
 
 The summary's `submission` names the checkpoint by its archive sha256 and by its content
 hash (cw_server.model.identity) with its modalities, latent size and parameter count;
@@ -106,10 +108,18 @@ def evaluate_checkpoint(checkpoint: str | os.PathLike, spec: EvaluationSpec, out
                 continue
             if should_stop is not None and should_stop():
                 return None
-            records = player.play(seed, pairs, on_record=report)
+            ended: list[dict] = []  # the chunk's last episode is reported once the chunk is on disk
+
+            def early(record: dict, ended: list[dict] = ended, size: int = len(pairs)) -> None:
+                ended.append(record)
+                if len(ended) < size:
+                    report(record)
+
+            records = player.play(seed, pairs, on_record=early)
             finished[unit] = records
             if out_dir is not None:
                 _append_rows(out_dir / EPISODES_FILE, [{"unit": unit, "record": r} for r in records])
+            report(ended[-1])
     finally:
         player.close()
     records = [r for unit in range(len(chunks)) for r in finished[unit]]

@@ -2,6 +2,8 @@
 play, submit, status and results against the live server."""
 from __future__ import annotations
 
+import csv
+import io
 import json
 import subprocess
 import sys
@@ -15,6 +17,11 @@ from cw_client.metrics import summarise_episodes
 from cw_server.paths import ASSETS_DIR
 from tests.client.fake_server import FakeServer, scripted
 from tests.live_server import free_port
+
+
+def summary_rate(records: list[dict]) -> float:
+    return sum(r["success"] for r in records) / len(records)
+
 
 REFERENCE = ASSETS_DIR / "reference" / "insertion_usb_pointcloud_ff"
 TASK = "insertion_usb"
@@ -126,14 +133,33 @@ def test_cw_submit_wait_then_status_and_results(live_server, capsys):
     status = capsys.readouterr().out
     assert "state      done" in status and "1/1 episodes" in status
     assert main(["results", "--server", live_server.address]) == 0
-    results = capsys.readouterr().out.splitlines()
-    assert results[0].split()[-3:] == ["success", "hard", "finished"]
+    lines = capsys.readouterr().out.splitlines()
     with Client(live_server.address) as client:  # the hard-pair rate, recomputed from the job's records
         records = client.job_result(job)["summary"]["episodes"]
     hard = [r["success"] for r in records if r["hard"]]
     expected_hard = "-" if not hard else f"{100 * sum(hard) / len(hard):.1f}%"
-    row = next(line for line in results if line.startswith(job + " "))
-    assert "cli-reference" in row and row.split()[5] == expected_hard
-    board = results[results.index("") + 1:]
-    assert board[0].split()[:3] == ["rank", "name", "tasks"]
-    assert any(line.split()[1:3] == ["cli-reference", "1"] for line in board[1:])
+    row = next(line for line in lines if job in line)
+    title = lines[max(i for i, line in enumerate(lines[:lines.index(row)]) if line.startswith(TASK + " "))]
+    assert "split dev" in title and "offsets 12 " in title and "1 pair per offset" in title
+    assert "(partial slice)" in title and "Partial slices" in "\n".join(lines[:lines.index(title)])
+    assert lines[lines.index(title) + 1].split()[:6] == ["rank", "name", "kind", "modalities", "success", "hard"]
+    name, kind, modalities, success, hard_text = row.split()[1:6]
+    assert (name, kind, modalities, hard_text) == ("cli-reference", "checkpoint",
+                                                   "pointcloud+tactile_force_field_right", expected_hard)
+    assert success == f"{100 * summary_rate(records):.1f}%"
+
+    assert main(["results", "--json", "--server", live_server.address]) == 0
+    boards = json.loads(capsys.readouterr().out)["boards"]
+    board = next(b for b in boards if any(e["job"] == job for e in b["entries"]))
+    entry = next(e for e in board["entries"] if e["job"] == job)
+    assert (board["split"], board["offsets"], board["pairs"], board["full"]) == ("dev", [12], {"12": 1}, False)
+    assert entry["modalities"] == ["pointcloud", "tactile_force_field_right"] and entry["kind"] == "checkpoint"
+    assert len(entry["content_hash"]) == 64 and entry["planner"]["seeds"] == [0]
+
+    assert main(["results", "--csv", "--server", live_server.address]) == 0
+    (line,) = [r for r in csv.DictReader(io.StringIO(capsys.readouterr().out)) if r["job"] == job]
+    assert (line["split"], line["offsets"], line["pairs"], line["full"]) == ("dev", "12", "1 pair per offset", "False")
+    assert line["name"] == "cli-reference" and line["modalities"] == "pointcloud+tactile_force_field_right"
+
+    assert main(["results", "--split", "test", "--server", live_server.address]) == 0
+    assert capsys.readouterr().out.strip() == "no finished results"

@@ -117,11 +117,14 @@ def test_submit_and_wait_return_the_jobs_summary(client):
     assert summary["submission"]["kind"] == "checkpoint" and summary["submission"]["checkpoint_sha256"] == sha
     assert summary["submission"]["name"] == "reference"
     assert summary["benchmark"]["pairs"] == {"12": [0]} and len(summary["episodes"]) == 1
-    assert seen[-1]["state"] == "done" and seen[-1]["progress"] == {"done": 1, "total": 1}
+    assert seen[-1]["state"] == "done" and seen[-1]["progress"] == {"done": 1, "total": 1, "eta_s": 0.0}
     assert client.job_result(job)["summary"] == summary
     finished = {r["job"]: r for r in client.results()["results"]}
     assert finished[job]["checkpoint_sha256"] == sha
     assert finished[job]["success_rate"] == summary["overall"]["success_rate"]["mean"]
+    assert finished[job]["content_hash"] == summary["submission"]["content_hash"] != sha
+    assert finished[job]["modalities"] == summary["submission"]["modalities"] == ["pointcloud",
+                                                                                  "tactile_force_field_right"]
 
 
 def test_an_upload_whose_sha256_does_not_match_is_refused(client):

@@ -13,11 +13,13 @@ import time
 
 import pytest
 
+from cw_server.eval.store import ResultStore
 from tests.live_server import LiveServer
 from tests.service.wire import (
     TASK,
     Raw,
     cmdline,
+    counted,
     descendants,
     expect_error,
     pid_alive,
@@ -74,7 +76,7 @@ def test_a_finished_result_survives_a_graceful_restart(state):
         job = submit(raw, TINY)
         status = wait_job(raw, job)
         assert status["state"] == "done", status
-        assert status["progress"] == {"done": 1, "total": 1}
+        assert counted(status) == (1, 1) and status["progress"]["eta_s"] == 0.0
         results = raw.ok("results")
         summary = raw.ok("job_result", {"job": job})["summary"]
     assert [r["job"] for r in results["results"]] == [job]
@@ -100,7 +102,7 @@ def test_a_job_killed_with_the_server_resumes_after_restart(state):
         job = submit(raw, TWO_CHUNKS)
         expect_error(raw.call("job_result", {"job": job}), "FAILED_PRECONDITION")  # not finished
         running = wait_job(raw, job, until=lambda s: s["state"] == "running" and s["progress"]["done"] >= 1)
-    assert running["progress"] == {"done": 1, "total": 2}, running
+    assert counted(running) == (1, 2), running
     # a hard crash: the server and its job process die at once, no shutdown code runs
     tree = [server.process.pid] + descendants(server.process.pid)
     for pid in tree:
@@ -116,7 +118,7 @@ def test_a_job_killed_with_the_server_resumes_after_restart(state):
     with Raw(server.address) as raw:
         status = wait_job(raw, job)
         assert status["state"] == "done", status
-        assert status["progress"] == {"done": 2, "total": 2}
+        assert counted(status) == (2, 2)
         summary = raw.ok("job_result", {"job": job})["summary"]
         results = raw.ok("results")["results"]
         assert raw.ok("job_result", {"job": state["first"]})["summary"] == state["summary"]
@@ -125,6 +127,9 @@ def test_a_job_killed_with_the_server_resumes_after_restart(state):
     assert len(summary["episodes"]) == 2 and [s["seed"] for s in summary["per_seed"]] == [0, 1]
     assert summary["seeds"] == [0, 1]
     assert [r["job"] for r in results] == [state["first"], job]  # oldest first, nothing lost
+    with ResultStore.in_state_dir(state["dir"]) as store:  # the one store of results holds each episode once
+        assert sorted(store.episode_keys(job)) == [(12, 0, 0), (12, 0, 1)]
+        assert store.summary(job) == summary
 
 
 def test_a_server_killed_hard_leaves_no_job_process_behind(state):

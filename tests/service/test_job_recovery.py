@@ -14,7 +14,7 @@ import pytest
 
 from tests.live_server import LiveServer
 from tests.service.test_job_durability import SERVER_ARGS, TINY, job_processes, submit
-from tests.service.wire import Raw, pid_alive, wait_job, wait_until
+from tests.service.wire import Raw, counted, pid_alive, wait_job, wait_until
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -35,7 +35,7 @@ def test_a_killed_job_process_resumes_from_its_last_chunk(server):
         os.kill(pid, signal.SIGKILL)
         status = wait_job(raw, job)
         assert status["state"] == "done", status
-        assert status["restarts"] == 1 and status["progress"] == {"done": 3, "total": 3}
+        assert status["restarts"] == 1 and counted(status) == (3, 3)
     rows = [json.loads(line) for line in (server.state_dir / "jobs" / job / "episodes.jsonl").read_text().splitlines()]
     assert sorted(row["unit"] for row in rows) == [0, 1, 2], "each chunk played exactly once"
 

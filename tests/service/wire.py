@@ -277,6 +277,11 @@ def wait_children_idle(server_pid: int, quiet_s: float = 1.0, timeout_s: float =
     raise AssertionError(f"the server's children did not go idle within {timeout_s} s")
 
 
+def counted(status: dict) -> tuple[int, int]:
+    """(done, total) of a job status's progress (which carries an ETA besides)."""
+    return status["progress"]["done"], status["progress"]["total"]
+
+
 def wait_until(predicate, timeout_s: float, what: str, interval_s: float = 0.1):
     deadline = time.monotonic() + timeout_s
     while True:
