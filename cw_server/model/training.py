@@ -238,6 +238,11 @@ def train(config: TrainConfig, stream: TextIO | None = sys.stderr) -> Run:
     """Train to `config.steps` (continuing a previous run in `config.out` if there is one)."""
     config.out.mkdir(parents=True, exist_ok=True)
     run = _start(config)
+    if len(run.data.windows["val"]) == 0 and stream is not None:
+        print(f"warning: the validation split is empty ({len(run.data.val_episodes)} of "
+              f"{len(run.data.val_episodes) + len(run.data.train_episodes)} episodes held out at val_fraction "
+              f"{config.val_fraction}, none longer than the horizon {config.horizon}): metrics.csv will have no "
+              "validation loss; collect more episodes or raise --val-fraction", file=stream, flush=True)
     _truncate_metrics(config.out, run.step)
     start, window_start, window_steps = time.perf_counter(), time.perf_counter(), 0
     sums: dict[str, float] = {}

@@ -2,6 +2,7 @@
 ends with the summaries of an uninterrupted run; the spec is checked before anything runs."""
 from __future__ import annotations
 
+import io
 import os
 import signal
 import sqlite3
@@ -11,8 +12,11 @@ from pathlib import Path
 
 import pytest
 
+from cw_client.client import Client
+from cw_server.eval.batch import run_batch
 from cw_server.eval.batch_spec import BatchSpecError, load_batch_spec
 from cw_server.eval.store import STORE_FILE, ResultStore
+from tests.live_server import LiveServer
 from tests.service.wire import wait_until
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -85,10 +89,17 @@ def test_a_killed_batch_resumes_to_the_records_and_summaries_of_an_uninterrupted
     assert stored(tmp_path / "cut") == EPISODES
     assert contents(tmp_path / "cut") == contents(tmp_path / "whole")
 
-    again = batch(spec, tmp_path / "cut", stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    _, err = again.communicate(timeout=240)
-    assert again.returncode == 0 and "0 units to play" in err  # a finished batch plays nothing
-    assert stored(tmp_path / "cut") == EPISODES
+    log = io.StringIO()
+    with ResultStore.in_state_dir(tmp_path / "cut") as store:  # in this process: a finished batch plays nothing
+        boards = run_batch(load_batch_spec(spec), store, out=log)
+    assert "0 units to play" in log.getvalue() and stored(tmp_path / "cut") == EPISODES
+    assert [e["name"] for e in boards[0]["entries"]] == [line.split()[1] for line in out.splitlines()
+                                                         if line.split()[:1] in (["1"], ["2"])]
+
+    with LiveServer(tmp_path / "cut", "--spare-workers", "0") as server, Client(server.address) as client:
+        rows = client.results()["results"]  # the server reads the same store
+    assert sorted((r["name"], r["kind"], r["published"], r["pairs"]["12"]) for r in rows) == [
+        ("hold", "baseline", True, 2), ("random", "baseline", True, 2)]
 
 
 @pytest.mark.parametrize("text, message", [

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import csv
+import io
 
 import pytest
 import torch
@@ -50,6 +51,18 @@ def test_a_short_run_lowers_the_training_loss_and_logs_train_and_validation(data
     state = loaded.model.state_dict()
     mean = state[next(k for k in state if POINTCLOUD in k and "mean" in k)]
     assert not torch.allclose(mean, torch.zeros_like(mean)), "normalisation statistics travel in the checkpoint"
+
+
+def test_an_empty_validation_split_is_warned_about(dataset, tmp_path):
+    stream = io.StringIO()
+    run = train(_config(dataset, tmp_path / "run", 1, val_fraction=0.1), stream=stream)  # 0.1 x 4 episodes -> none
+    assert len(run.data.val_episodes) == 0
+    assert stream.getvalue().startswith("warning: the validation split is empty (0 of 4 episodes held out")
+    rows = list(csv.DictReader((tmp_path / "run" / "metrics.csv").open()))
+    assert {r["split"] for r in rows} == {"train"}
+    quiet = io.StringIO()
+    train(_config(dataset, tmp_path / "split", 1), stream=quiet)  # 0.25 x 4: one validation episode
+    assert "warning" not in quiet.getvalue()
 
 
 def test_a_resumed_run_ends_with_the_same_weights_as_an_uninterrupted_one(dataset, tmp_path):
