@@ -12,11 +12,20 @@ import time
 import pytest
 
 from cw_client.cli import main
+from cw_client.cli_commands.status import format_eta, progress_text
 from cw_client.client import Client
 from cw_client.metrics import summarise_episodes
 from cw_server.paths import ASSETS_DIR
 from tests.client.fake_server import FakeServer, scripted
 from tests.live_server import free_port
+
+
+def test_progress_shows_an_eta_while_episodes_remain():
+    assert progress_text({"done": 1, "total": 4, "eta_s": 65.4}) == "1/4 episodes, ETA 1m05s"
+    assert progress_text({"done": 0, "total": 4, "eta_s": None}) == "0/4 episodes, ETA -"
+    assert progress_text({"done": 4, "total": 4, "eta_s": 0.0}) == "4/4 episodes"
+    assert progress_text({"done": 0, "total": 2}) == "0/2 episodes"  # a server without ETAs
+    assert format_eta(2 * 3600 + 61) == "ETA 2h01m"
 
 
 def summary_rate(records: list[dict]) -> float:

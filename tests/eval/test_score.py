@@ -86,3 +86,21 @@ def test_rollout_eval_reports_errors_per_horizon_for_true_zero_and_random_action
     report = json.loads(out[out.index("{"):])
     assert report["horizon"] == 3 and set(report["mse"]) == {"true", "zero", "random"}
     assert all(len(values) == 3 for values in report["mse"].values()) and report["windows"] > 0
+
+
+def test_evaluate_writes_its_results_by_default_and_resumes_there(checkpoint, tmp_path, monkeypatch, capsys):
+    from cw_server.model.checkpoint import checkpoint_sha256
+
+    monkeypatch.chdir(tmp_path)
+    args = ["evaluate", "--checkpoint", str(checkpoint), "--task", "insertion_usb", "--pairs-per-offset", "1",
+            "--offsets", "12,24", "--envs", "1", "--threads", "1"]
+    assert cw_server(args) == 0
+    (folder,) = (tmp_path / "cw_eval").iterdir()
+    assert folder.name.startswith(f"insertion_usb-{checkpoint_sha256(checkpoint)[:12]}-")
+    first = json.loads((folder / "metrics_summary.json").read_text())
+    assert f"results in cw_eval/{folder.name}" in capsys.readouterr().err
+    assert cw_server(args) == 0  # the same command again: both chunks are on disk, nothing is played twice
+    assert len((folder / "episodes.jsonl").read_text().splitlines()) == 2
+    assert json.loads((folder / "metrics_summary.json").read_text())["episodes"] == first["episodes"]
+    assert cw_server([*args[:-4], "--envs", "2", "--threads", "1"]) == 0  # another spec: another folder
+    assert len(list((tmp_path / "cw_eval").iterdir())) == 2
