@@ -25,8 +25,9 @@ if [ ${#missing[@]} -gt 0 ]; then
   fi
 fi
 
-# The C client's test builds cw_client/c against Debian's libzmq and msgpack-c.
-bash scripts/c_client_deps.sh
+# The C client's test builds cw_client/c against Debian's libzmq and msgpack-c; the
+# leaderboard site is checked in headless Chromium.
+bash scripts/system_deps.sh
 
 python3 -m venv .venv
 # The lock as constraints: pip installs what setup.cfg asks for, each at the locked version (on

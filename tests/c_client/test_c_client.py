@@ -41,7 +41,7 @@ def cw_episode(tmp_path_factory) -> Path:
             pytest.skip(f"C client not built (CW_SKIP_C_CLIENT=1): {problem}")
         pytest.fail(f"cannot build the C client: {problem}. Install them with "
                     "`apt-get install gcc make pkg-config libzmq3-dev libmsgpack-dev` (or run "
-                    "scripts/c_client_deps.sh as root), or set CW_SKIP_C_CLIENT=1 to skip these tests.",
+                    "scripts/system_deps.sh as root), or set CW_SKIP_C_CLIENT=1 to skip these tests.",
                     pytrace=False)
     build = tmp_path_factory.mktemp("c_client_build")
     result = subprocess.run(["make", "-C", str(C_DIR), f"BUILD={build}"], capture_output=True, text=True)
