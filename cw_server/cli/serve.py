@@ -2,11 +2,13 @@
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import logging
 import sys
 from pathlib import Path
 
 from cw_client.protocol import DEFAULT_ADDRESS
+from cw_server.eval.backends import BACKENDS
 from cw_server.service.config import ServerConfig, read_config_file
 from cw_server.service.server import InsecureBind, Server
 
@@ -33,18 +35,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--job-threads", type=int, default=DEFAULTS.job_threads, help="torch threads per evaluation")
     parser.add_argument("--job-retries", type=int, default=DEFAULTS.job_retries,
                         help="automatic restarts of a job whose evaluation process died")
+    parser.add_argument("--backend", choices=BACKENDS, default=DEFAULTS.backend,
+                        help="where job chunks are played: in each job's process (local) or on a Ray cluster (ray, "
+                             "pip install '.[cluster]'); sessions always stay on this machine")
+    parser.add_argument("--ray-address", default=None, metavar="ADDRESS",
+                        help="the Ray cluster's head (host:6379 or 'auto'); default RAY_ADDRESS, else a local Ray")
     parser.add_argument("--reply-cache-bytes", type=int, default=DEFAULTS.reply_cache_bytes,
                         help="bytes of replies kept for retries, all clients together")
 
 
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    if args.ray_address is not None and args.backend != "ray":
+        print("cw-server serve: --ray-address needs --backend ray", file=sys.stderr)
+        return 2
+    if args.backend == "ray" and importlib.util.find_spec("ray") is None:
+        print("cw-server serve: --backend ray needs Ray: pip install '.[cluster]'", file=sys.stderr)
+        return 2
     try:
         settings = read_config_file(args.config) if args.config else {}
         config = ServerConfig(bind=args.bind, state_dir=args.state_dir, max_sessions=args.max_sessions,
                               idle_timeout_s=args.idle_timeout, spare_workers=args.spare_workers,
                               job_parallel=args.job_parallel, job_threads=args.job_threads,
                               job_retries=args.job_retries, reply_cache_bytes=args.reply_cache_bytes,
+                              backend=args.backend, ray_address=args.ray_address,
                               auth_dir=args.auth, insecure=args.insecure, **settings)
         server = Server(config)
     except (InsecureBind, ValueError, OSError) as error:

@@ -6,11 +6,17 @@ closed-loop with the CEM planner, once per planner seed. The result is the stand
 metrics summary (cw_client.metrics) plus provenance, so a checkpoint job and an
 action-stream run are scored by the same code.
 
+Where the episodes are played is the backend's business (cw_server.eval.backends: in
+this process by default, or on a Ray cluster); chunks come back as they finish, in any
+order, and the summary lists the records in the spec's order whatever the backend.
+
 Crash safety: with an output folder, every finished chunk of episodes is appended to
 `episodes.jsonl` (flushed and fsynced) and a re-run with the same spec skips them, so a
-killed evaluation loses at most the chunk in flight. Chunks are the lockstep batches of
+killed evaluation loses at most the chunks in flight. Chunks are the lockstep batches of
 `envs` consecutive pairs, so a resumed run plans exactly the batches an uninterrupted one
-does and ends with identical records.
+does and ends with identical records. Rows are kept one per episode key (offset, pair,
+seed), so a chunk stored twice counts once, and a line torn by a kill is cut off before
+the file is appended to again.
 """
 from __future__ import annotations
 
@@ -24,12 +30,11 @@ from pathlib import Path
 from cw_client.jsonfile import write_json
 from cw_client.metrics import summarise_episodes
 from cw_server.data.pairs import read_manifest
-from cw_server.env import make_env
-from cw_server.eval.records import wire_record
+from cw_server.eval.backends.base import Backend, EpisodeKey, Work, episode_key
+from cw_server.eval.backends.local import LocalBackend
 from cw_server.eval.spec import EvaluationSpec
 from cw_server.model.checkpoint import load_checkpoint
-from cw_server.planning.cem import CEMConfig, CEMPlanner
-from cw_server.planning.runner import run_pairs_parallel
+from cw_server.planning.cem import CEMConfig
 from cw_server.provenance import now, software_versions
 
 EPISODES_FILE = "episodes.jsonl"
@@ -57,6 +62,18 @@ def _read_episodes(path: Path) -> list[dict]:
     return rows
 
 
+def _cut_torn_tail(path: Path) -> None:
+    """Drop a last line without its newline (a kill mid-write), so the next append starts a
+    line of its own instead of gluing a good row onto the torn one."""
+    if not path.exists():
+        return
+    data = path.read_bytes()
+    if data and not data.endswith(b"\n"):
+        with open(path, "r+b") as f:
+            f.truncate(data.rfind(b"\n") + 1)
+            os.fsync(f.fileno())
+
+
 def _append_rows(path: Path, rows: list[dict]) -> None:
     with open(path, "a") as f:
         for row in rows:
@@ -65,8 +82,8 @@ def _append_rows(path: Path, rows: list[dict]) -> None:
         os.fsync(f.fileno())
 
 
-def _prepare_folder(out_dir: Path, spec: EvaluationSpec, sha256: str) -> dict[int, list[dict]]:
-    """Completed units of an earlier run of the same spec and checkpoint (or none)."""
+def _prepare_folder(out_dir: Path, spec: EvaluationSpec, sha256: str, job: str) -> dict[EpisodeKey, dict]:
+    """Episodes an earlier run of the same spec and checkpoint stored (or none), by key."""
     out_dir.mkdir(parents=True, exist_ok=True)
     spec_path = out_dir / SPEC_FILE
     identity = {"spec": spec.to_dict(), "checkpoint_sha256": sha256}
@@ -75,58 +92,58 @@ def _prepare_folder(out_dir: Path, spec: EvaluationSpec, sha256: str) -> dict[in
             raise ValueError(f"{out_dir} holds an evaluation of another spec or checkpoint; use a new folder")
     else:
         write_json(spec_path, identity)
-    units: dict[int, list[dict]] = {}
-    for row in _read_episodes(out_dir / EPISODES_FILE):
-        units.setdefault(int(row["unit"]), []).append(row["record"])
-    return units
+    _cut_torn_tail(out_dir / EPISODES_FILE)
+    return {episode_key(job, row["record"]): row["record"] for row in _read_episodes(out_dir / EPISODES_FILE)}
 
 
 def evaluate_checkpoint(checkpoint: str | os.PathLike, spec: EvaluationSpec, out_dir: Path | None = None, *,
+                        backend: Backend | None = None, job: str | None = None,
                         on_progress: Callable[[Progress], None] | None = None,
                         should_stop: Callable[[], bool] | None = None) -> dict | None:
-    """The metrics summary of `checkpoint` on `spec`; written to out_dir/metrics_summary.json
-    when given. Returns None when `should_stop()` turned true between chunks (cancelled)."""
-    loaded = load_checkpoint(checkpoint)
+    """The metrics summary of `checkpoint` on `spec`, its chunks played by `backend` (default:
+    in this process); written to out_dir/metrics_summary.json when given. `job` names the
+    work in episode keys (default: the checkpoint's digest). Returns None when
+    `should_stop()` turned true between chunks (cancelled); raises ChunkFailed when a
+    chunk could not be played within the backend's retries."""
+    loaded = load_checkpoint(checkpoint)  # validated here, once, whatever plays the episodes
     if loaded.task is not None and loaded.task != spec.task:
         raise ValueError(f"the checkpoint was trained for task {loaded.task!r}, not {spec.task!r}")
+    job = job or loaded.sha256[:12]
+    backend = backend or LocalBackend()
     started = now()
     clock = time.perf_counter()
     chunks = spec.chunks()
     total = sum(len(pairs) for _, pairs in chunks)
-    units = _prepare_folder(out_dir, spec, loaded.sha256) if out_dir is not None else {}
-    finished = {u: rows for u, rows in units.items() if len(rows) == len(chunks[u][1])}
-    done = sum(len(rows) for rows in finished.values())
     wire = spec.wire_indices()
-    selected = spec.pairs()
-    envs = [make_env(spec.task, modalities=loaded.model.config.modalities) for _ in range(min(spec.envs, total))]
+    keys = [[(job, p.offset, wire[p.index], seed) for p in pairs] for seed, pairs in chunks]
+    stored = _prepare_folder(out_dir, spec, loaded.sha256, job) if out_dir is not None else {}
+    episodes = {key: stored[key] for unit in keys if all(k in stored for k in unit) for key in unit}
+    todo = [u for u, unit in enumerate(keys) if not all(k in episodes for k in unit)]
+    if should_stop is not None and todo and should_stop():
+        return None
+    results = backend.play(Work(job=job, spec=spec, loaded=loaded, source=Path(checkpoint)), todo)
     try:
-        for unit, (seed, pairs) in enumerate(chunks):
-            if unit in finished:
-                continue
-            if should_stop is not None and should_stop():
-                return None
-            planner = CEMPlanner(loaded.model, CEMConfig(seed=seed, rollout_precision=spec.rollout_precision))
-            played = run_pairs_parallel(envs, planner, pairs, threads=spec.threads)
-            records = [wire_record(r, seed=seed, pair=wire[p.index]) for r, p in zip(played, pairs, strict=True)]
-            finished[unit] = records
-            if out_dir is not None:
-                _append_rows(out_dir / EPISODES_FILE, [{"unit": unit, "record": r} for r in records])
-            done += len(records)
+        for result in results:
+            fresh = {episode_key(job, r): r for r in result.records if episode_key(job, r) not in episodes}
+            if out_dir is not None and fresh:
+                _append_rows(out_dir / EPISODES_FILE, [{"unit": result.unit, "record": r} for r in fresh.values()])
+            episodes.update(fresh)
             if on_progress is not None:
-                on_progress(Progress(done=done, total=total, last=records[-1]))
+                on_progress(Progress(done=len(episodes), total=total, last=result.records[-1]))
+            if should_stop is not None and len(episodes) < total and should_stop():
+                return None
     finally:
-        for env in envs:
-            env.close()
-    records = [r for unit in range(len(chunks)) for r in finished[unit]]
+        results.close()  # stops the backend's work in flight
+    records = [episodes[key] for unit in keys for key in unit]
     summary = summarise_episodes(
         records,
         submission={"kind": "checkpoint", "name": spec.name or loaded.sha256[:12], "checkpoint_sha256": loaded.sha256},
         benchmark=benchmark_block(spec.task, spec.offsets, spec.pairs_per_offset,
-                                  {o: [wire[p.index] for p in selected if p.offset == o] for o in spec.offsets}))
+                                  {o: [wire[p.index] for p in spec.pairs() if p.offset == o] for o in spec.offsets}))
     summary["planner"] = {**CEMConfig(rollout_precision=spec.rollout_precision).to_dict(), "seeds": list(spec.seeds),
                           "envs": spec.envs, "threads": spec.threads}
-    summary["provenance"] = provenance(started, time.perf_counter() - clock, checkpoint_sha256=loaded.sha256,
-                                       threads=spec.threads)
+    summary["provenance"] = {**provenance(started, time.perf_counter() - clock, checkpoint_sha256=loaded.sha256,
+                                          threads=spec.threads), "backend": backend.describe()}
     if out_dir is not None:
         write_json(out_dir / SUMMARY_FILE, summary)
     return summary

@@ -35,6 +35,8 @@ class ServerConfig:
     job_parallel: int = 1
     job_threads: int = 2
     job_retries: int = 2  # automatic restarts of a job whose process died
+    backend: str = "local"  # where job chunks are played (cw_server.eval.backends)
+    ray_address: str | None = None  # the Ray cluster of backend "ray" (None: RAY_ADDRESS or a local one)
     max_upload_bytes: int = 256 * 1024 * 1024
     upload_chunk_bytes: int = 1024 * 1024
     reply_cache_bytes: int = 256 * 1024 * 1024

@@ -1,29 +1,35 @@
-"""Entry point of one evaluation job process: `python -m cw_server.service.job_worker FOLDER`.
+"""Entry point of one evaluation job process:
+`python -m cw_server.service.job_worker FOLDER [--backend ray --ray-address ADDRESS]`.
 
 Reads FOLDER/job.json, evaluates FOLDER/checkpoint.tar with its spec (resuming from
-FOLDER/episodes.jsonl), writes progress.json after every chunk and metrics_summary.json
-at the end. Exit status 0 only with a summary written. An exclusive lock on FOLDER/.lock
-keeps two processes from ever writing the same job.
+FOLDER/episodes.jsonl), its chunks played by the backend (cw_server.eval.backends), writes
+progress.json after every chunk and metrics_summary.json at the end. Exit status 0 only
+with a summary written; EXIT_CHUNK_FAILED when a chunk failed on all the backend's retries
+(the queue then fails the job without restarting it: the retries were spent already). An
+exclusive lock on FOLDER/.lock keeps two processes from ever writing the same job.
 """
 from __future__ import annotations
 
+import argparse
 import fcntl
 import json
 import sys
 from pathlib import Path
 
 from cw_client.jsonfile import write_json
+from cw_server.eval.backends import BACKENDS, make_backend
+from cw_server.eval.backends.base import ChunkFailed
 from cw_server.eval.evaluation import Progress, evaluate_checkpoint
 from cw_server.eval.spec import EvaluationSpec
+from cw_server.service.jobs import EXIT_CHUNK_FAILED
 
 
-def main(folder: str) -> int:
+def main(folder: str, backend_name: str = "local", address: str | None = None) -> int:
     root = Path(folder)
     lock = open(root / ".lock", "w")
     fcntl.flock(lock, fcntl.LOCK_EX)  # an older process of this job (if any) finishes or dies first
     job = json.loads((root / "job.json").read_text())
-    spec = EvaluationSpec(**{**job["spec"], "offsets": tuple(job["spec"]["offsets"]),
-                             "seeds": tuple(job["spec"]["seeds"])})
+    spec = EvaluationSpec(**job["spec"])
     total = sum(len(pairs) for _, pairs in spec.chunks())
 
     def progress(p: Progress) -> None:
@@ -31,10 +37,22 @@ def main(folder: str) -> int:
         print(f"{p.done}/{p.total} episodes", flush=True)
 
     write_json(root / "progress.json", {"done": 0, "total": total})
-    evaluate_checkpoint(root / "checkpoint.tar", spec, root, on_progress=progress)
+    backend = make_backend(backend_name, address)
+    try:
+        evaluate_checkpoint(root / "checkpoint.tar", spec, root, backend=backend, job=job["id"], on_progress=progress)
+    except ChunkFailed as error:
+        print(f"ChunkFailed: {error}", flush=True)
+        return EXIT_CHUNK_FAILED
+    finally:
+        backend.close()
     print("done", flush=True)
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main(sys.argv[1]))
+    parser = argparse.ArgumentParser(prog="python -m cw_server.service.job_worker")
+    parser.add_argument("folder")
+    parser.add_argument("--backend", choices=BACKENDS, default="local")
+    parser.add_argument("--ray-address", default=None)
+    args = parser.parse_args()
+    sys.exit(main(args.folder, args.backend, args.ray_address))

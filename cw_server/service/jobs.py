@@ -7,8 +7,11 @@ Jobs run in their own process (`python -m cw_server.service.job_worker FOLDER`),
 crash or a cancel kills nothing else. Killing the server loses no finished result: on
 start, queued and running jobs are queued again and resume from their episodes file.
 A job process that dies while the server runs is started again the same way, at most
-`retries` times, before the job fails. Nothing here waits for a process: cancel sends
-SIGTERM and `tick` reaps (and after a grace period kills) it later.
+`retries` times, before the job fails. Where its chunks are played is the job process's
+backend (`--backend ray`: on a Ray cluster, which retries a lost chunk itself; a process
+exiting with EXIT_CHUNK_FAILED spent those retries, and its job fails at once). Nothing
+here waits for a process: cancel sends SIGTERM and `tick` reaps (and after a grace period
+kills) it later.
 """
 from __future__ import annotations
 
@@ -35,6 +38,7 @@ QUEUED, RUNNING, DONE, FAILED, CANCELLED = "queued", "running", "done", "failed"
 FINAL = (DONE, FAILED, CANCELLED)
 LOG_TAIL_LINES = 20
 KILL_AFTER_S = 10.0  # a terminated job process still alive after this is killed
+EXIT_CHUNK_FAILED = 3  # job_worker: a chunk failed on every retry of the backend
 
 
 @dataclass
@@ -112,10 +116,12 @@ def episodes(spec: EvaluationSpec) -> int:
 class JobQueue:
     """Durable job records plus at most `parallel` running evaluation processes."""
 
-    def __init__(self, directory: Path, *, parallel: int = 1, retries: int = 2) -> None:
+    def __init__(self, directory: Path, *, parallel: int = 1, retries: int = 2, backend: str = "local",
+                 ray_address: str | None = None) -> None:
         self.directory = directory
         self.directory.mkdir(parents=True, exist_ok=True)
         self.parallel, self.retries = parallel, retries
+        self.backend_args = ["--backend", backend] + (["--ray-address", ray_address] if ray_address else [])
         self.jobs: dict[str, Job] = {}
         self.running: dict[str, subprocess.Popen] = {}
         self.stopping: list[tuple[subprocess.Popen, float]] = []  # cancelled processes, SIGTERM time
@@ -235,7 +241,7 @@ class JobQueue:
                 continue
             tail = self.log_tail(job_id)
             reason = f"evaluation exited with status {code}: {tail[-1] if tail else 'no log'}"
-            if job.restarts < self.retries:  # resume from the episodes already on disk
+            if job.restarts < self.retries and code != EXIT_CHUNK_FAILED:  # resume from the episodes on disk
                 job.state, job.restarts, job.message = QUEUED, job.restarts + 1, f"restarted after: {reason}"
                 self._save(job)
             else:
@@ -246,7 +252,7 @@ class JobQueue:
             folder = self.folder(job.id)
             with open(folder / "log.txt", "ab") as log:
                 self.running[job.id] = subprocess.Popen(
-                    [sys.executable, "-m", "cw_server.service.job_worker", str(folder)],
+                    [sys.executable, "-m", "cw_server.service.job_worker", str(folder), *self.backend_args],
                     stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, preexec_fn=die_with_parent)
             job.state, job.started = RUNNING, job.started or now()
             self._save(job)

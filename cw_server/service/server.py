@@ -110,7 +110,8 @@ class Server:
         state = Path(config.state_dir)
         self.uploads = UploadStore(state / "uploads", max_bytes=config.max_upload_bytes,
                                    chunk_bytes=config.upload_chunk_bytes)
-        self.jobs = JobQueue(state / "jobs", parallel=config.job_parallel, retries=config.job_retries)
+        self.jobs = JobQueue(state / "jobs", parallel=config.job_parallel, retries=config.job_retries,
+                             backend=config.backend, ray_address=config.ray_address)
         self.quotas = Quotas(config.quota, config.user_quotas)
         self.quotas.restore_submissions(self.jobs.jobs.values())
         self.audit = AuditLog(state / "audit.jsonl")

@@ -21,13 +21,13 @@ import numpy as np
 
 from cw_client.errors import FailedPrecondition, Internal, InvalidArgument, NotFound, ProtocolError
 from cw_client.protocol import decode_values, pack, reply_error, reply_ok, unpack, unpack_frame
+from cw_server.eval.backends.base import SINGLE_THREADED
 from cw_server.service.limits import brief
 
 _CONTEXT = multiprocessing.get_context("spawn")
 # A session steps one simulation: thread pools in numpy's BLAS or open3d's OpenMP would only
-# fight the other sessions for the cores. These must be in the environment the child starts
-# with, because the spawned interpreter imports numpy before any of our code runs.
-SINGLE_THREADED = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+# fight the other sessions for the cores. SINGLE_THREADED must be in the environment the
+# child starts with, because the spawned interpreter imports numpy before any of our code runs.
 
 
 class Worker:

@@ -1,0 +1,105 @@
+"""What an execution backend is: the thing that plays a job's chunks somewhere and hands
+their episode records back as each chunk finishes.
+
+A job is split into units (`EvaluationSpec.chunks`): one planner seed and one lockstep
+batch of `envs` consecutive pairs. A unit is the smallest piece of work that is played,
+lost, retried and stored, so a resumed or retried job plans exactly the batches an
+uninterrupted one does and ends with identical records. Every episode in it is keyed by
+(job, offset, pair, seed) (`episode_key`): whoever collects results keeps one record per
+key, so a retried unit can never count twice.
+
+The checkpoint reaches a backend already validated (`Work.loaded`, loaded once on the
+server); a backend that plays elsewhere ships `Work.archive()`, the exact bytes that were
+validated, and never opens the user's path again.
+
+This module imports nothing heavy: the server's socket loop and the session workers use
+`SINGLE_THREADED` without pulling in torch.
+"""
+from __future__ import annotations
+
+import hashlib
+import tempfile
+from collections.abc import Generator, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Protocol
+
+from cw_server.eval.spec import EvaluationSpec
+
+if TYPE_CHECKING:
+    from cw_server.model.checkpoint import LoadedCheckpoint
+
+# One simulator per process: BLAS and OpenMP thread pools would only fight the other workers
+# for the cores. They must be in a process's environment before it imports numpy.
+SINGLE_THREADED = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+EpisodeKey = tuple[str, int, int, int]
+
+
+def episode_key(job: str, record: dict) -> EpisodeKey:
+    """(job, offset, wire pair, planner seed): what makes an episode this one and no other."""
+    return job, int(record["offset"]), int(record["pair"]), int(record["seed"])
+
+
+@dataclass(frozen=True)
+class Work:
+    """One job's evaluation as a backend sees it."""
+
+    job: str  # the job id (a folder name, or a checkpoint digest prefix outside the server)
+    spec: EvaluationSpec
+    loaded: LoadedCheckpoint  # validated on the server
+    source: Path  # where it was loaded from (a folder or an archive)
+
+    def archive(self) -> bytes:
+        """The checkpoint as one archive's bytes, checked to be those that were validated
+        (same sha256), so a file replaced after validation is refused, not shipped."""
+        from cw_server.model.checkpoint import ChecksumMismatch, pack_checkpoint
+
+        if self.source.is_dir():
+            with tempfile.TemporaryDirectory(prefix="cw-ship-") as tmp:
+                archive = Path(tmp) / "checkpoint.tar"
+                pack_checkpoint(self.source, archive, validate=False)
+                data = archive.read_bytes()
+        else:
+            data = self.source.read_bytes()
+        digest = hashlib.sha256(data).hexdigest()
+        if digest != self.loaded.sha256:
+            raise ChecksumMismatch(f"checkpoint {self.source.name} changed after validation "
+                                   f"(sha256 {digest[:12]}, validated {self.loaded.sha256[:12]})")
+        return data
+
+
+@dataclass(frozen=True)
+class ChunkResult:
+    unit: int
+    records: list[dict]  # wire episode records (cw_server.eval.records), in the unit's pair order
+    attempts: int  # 1 unless the unit was retried after its worker died or failed
+    worker_pid: int  # the process that played it (on whichever node)
+
+
+class ChunkFailed(RuntimeError):
+    """A unit failed on every one of its allowed attempts: the job fails with this reason."""
+
+    def __init__(self, job: str, unit: int, attempts: int, reason: str) -> None:
+        super().__init__(f"job {job}: chunk {unit} failed {attempts} times; last: {reason}")
+        self.unit, self.attempts, self.reason = unit, attempts, reason
+
+
+class BackendUnavailable(RuntimeError):
+    """A backend's optional dependency is not installed or its cluster cannot be reached."""
+
+
+class Backend(Protocol):
+    """Plays units of jobs. `play` yields one ChunkResult per unit, in the order units finish
+    (not necessarily the order asked), and raises ChunkFailed when a unit cannot be played.
+    Closing the iterator early (a cancelled job) stops the work it started."""
+
+    name: str
+
+    def play(self, work: Work, units: Iterable[int]) -> Generator[ChunkResult, None, None]: ...
+
+    def describe(self) -> dict:
+        """What ran the work, for a summary's provenance."""
+        ...
+
+    def close(self) -> None: ...

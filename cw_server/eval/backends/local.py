@@ -1,0 +1,34 @@
+"""The embedded default: units played one after the other in the calling process.
+
+Nothing to set up. On the server every job already runs in its own process (the job
+queue's pool, cw_server.service.jobs), so `--job-parallel` jobs use that many cores; a job
+whose process dies is restarted by the queue and resumes from its stored episodes.
+"""
+from __future__ import annotations
+
+import os
+from collections.abc import Generator, Iterable
+
+from cw_server.eval.backends.base import ChunkResult, Work
+from cw_server.eval.backends.player import ChunkPlayer
+
+
+class LocalBackend:
+    name = "local"
+
+    def play(self, work: Work, units: Iterable[int]) -> Generator[ChunkResult, None, None]:
+        units = list(units)
+        if not units:
+            return
+        player = ChunkPlayer(work.loaded, work.spec)
+        try:
+            for unit in units:
+                yield ChunkResult(unit=unit, records=player.play(unit), attempts=1, worker_pid=os.getpid())
+        finally:
+            player.close()
+
+    def describe(self) -> dict:
+        return {"name": self.name}
+
+    def close(self) -> None:
+        pass
