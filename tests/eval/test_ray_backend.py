@@ -1,0 +1,121 @@
+"""Scoring on Ray: a real local Ray instance (2 CPUs, started once for this module) plays a
+small job of the reference checkpoint, and the records must be those of the local backend,
+also when a worker process is killed in the middle of the job.
+
+Ray starts slowly on a busy machine: nothing here is timed, waits have generous deadlines.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import tempfile
+import time
+from collections.abc import Generator, Iterable
+
+import pytest
+
+from cw_server.eval.backends import make_backend
+from cw_server.eval.backends.base import Backend, ChunkFailed, ChunkResult, Work, episode_key
+from cw_server.eval.evaluation import evaluate_checkpoint
+from cw_server.eval.spec import EvaluationSpec
+from cw_server.model.checkpoint import pack_checkpoint
+from cw_server.paths import REFERENCE_CHECKPOINT, REFERENCE_TASK
+from cw_server.service.jobs import DONE, FINAL, Job, JobQueue
+
+ray = pytest.importorskip("ray", reason="the ray backend needs Ray: pip install '.[cluster]'")
+
+# 2 units (one per offset), so a job has a chunk still to play after its first one finished.
+SPEC = EvaluationSpec(task=REFERENCE_TASK, offsets=(12, 24), pairs_per_offset=1, envs=1, threads=1)
+TIMING = {"plan_ms_median"}
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    temp = tempfile.mkdtemp(prefix="cwray-", dir="/tmp")  # short: Ray's socket paths must fit 107 bytes
+    ray.init(num_cpus=2, include_dashboard=False, _temp_dir=temp, _node_ip_address="127.0.0.1",
+             log_to_driver=False)
+    yield ray.get_runtime_context().gcs_address
+    ray.shutdown()
+    shutil.rmtree(temp, ignore_errors=True)
+
+
+@pytest.fixture(scope="module")
+def local_summary():
+    return evaluate_checkpoint(REFERENCE_CHECKPOINT, SPEC)
+
+
+def untimed(episodes: list[dict]) -> list[dict]:
+    return [{k: v for k, v in e.items() if k not in TIMING} for e in episodes]
+
+
+def assert_same_score(summary: dict, local: dict) -> None:
+    assert untimed(summary["episodes"]) == untimed(local["episodes"])
+    assert summary["per_offset"] == local["per_offset"] and summary["overall"] == local["overall"]
+    assert summary["benchmark"] == local["benchmark"] and summary["submission"] == local["submission"]
+
+
+class KillAfterFirstChunk:
+    """A real backend whose worker is SIGKILLed once, right after the first chunk came back:
+    with one worker, that process is then playing the job's next chunk."""
+
+    def __init__(self, backend: Backend) -> None:
+        self.backend, self.name = backend, backend.name
+        self.results: list[ChunkResult] = []
+
+    def play(self, work: Work, units: Iterable[int]) -> Generator[ChunkResult, None, None]:
+        for result in self.backend.play(work, units):
+            self.results.append(result)
+            if len(self.results) == 1:
+                os.kill(result.worker_pid, signal.SIGKILL)
+            yield result
+
+    def describe(self) -> dict:
+        return self.backend.describe()
+
+    def close(self) -> None:
+        self.backend.close()
+
+
+def test_a_job_on_ray_with_a_worker_killed_mid_job_scores_as_the_local_one(cluster, local_summary, tmp_path):
+    backend = KillAfterFirstChunk(make_backend("ray", workers=1))
+    summary = evaluate_checkpoint(REFERENCE_CHECKPOINT, SPEC, tmp_path, backend=backend, job="j-test")
+    assert summary is not None
+    assert_same_score(summary, local_summary)
+    first, second = backend.results
+    assert first.attempts == 1 and second.attempts == 2  # the killed worker's chunk was played again
+    assert second.worker_pid != first.worker_pid  # by a fresh actor
+    assert first.worker_pid != os.getpid()  # and not in this process
+    rows = [json.loads(line) for line in (tmp_path / "episodes.jsonl").read_text().splitlines()]
+    keys = [episode_key("j-test", row["record"]) for row in rows]
+    assert len(keys) == len(set(keys)) == len(SPEC.pairs()) * len(SPEC.seeds)
+    assert summary["provenance"]["backend"]["name"] == "ray"
+
+
+def test_chunks_that_keep_failing_fail_the_job_with_the_reason(cluster, tmp_path):
+    backend = KillAfterFirstChunk(make_backend("ray", workers=1, retries=0))
+    with pytest.raises(ChunkFailed, match="chunk 1 failed 1 times") as failure:
+        evaluate_checkpoint(REFERENCE_CHECKPOINT, SPEC, tmp_path, backend=backend, job="j-fail")
+    assert "Actor" in failure.value.reason  # Ray's word for the worker that died
+    assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == 1  # the first chunk is kept
+    assert not (tmp_path / "metrics_summary.json").exists()
+
+
+def test_server_jobs_play_their_chunks_on_the_cluster(cluster, local_summary, tmp_path):
+    """The job queue's own process for a job (`job_worker --backend ray`) connects to the
+    cluster by address and plays the job's chunks there."""
+    queue = JobQueue(tmp_path / "jobs", backend="ray", ray_address=cluster)
+    job = Job(id=queue.new_id(), name="on-ray", task=SPEC.task, spec=SPEC.to_dict(), checkpoint_sha256="", total=2)
+    queue.folder(job.id).mkdir(parents=True)
+    job.checkpoint_sha256 = pack_checkpoint(REFERENCE_CHECKPOINT, queue.folder(job.id) / "checkpoint.tar")
+    queue.add(job)
+    deadline = time.monotonic() + 900
+    while job.state not in FINAL and time.monotonic() < deadline:
+        queue.tick()
+        time.sleep(0.5)
+    queue.stop()
+    assert job.state == DONE, f"{job.state}: {job.message}; log: {queue.log_tail(job.id)}"
+    summary = json.loads((queue.folder(job.id) / "metrics_summary.json").read_text())
+    assert_same_score(summary, {**local_summary, "submission": summary["submission"]})
+    assert summary["provenance"]["backend"]["name"] == "ray"
