@@ -55,6 +55,11 @@ def test_a_killed_evaluation_resumes_to_the_same_records(checkpoint, tmp_path):
     untimed = lambda episodes: [{k: v for k, v in e.items() if k != "plan_ms_median"} for e in episodes]  # noqa: E731
     assert untimed(resumed["episodes"]) == untimed(whole["episodes"])
     assert resumed["per_offset"] == whole["per_offset"]
+    # the torn line was cut before appending: a third run finds every episode stored, once
+    played = []
+    again = evaluate_checkpoint(checkpoint, spec, tmp_path / "cut", on_progress=played.append)
+    assert played == [] and untimed(again["episodes"]) == untimed(whole["episodes"])
+    assert len((tmp_path / "cut" / "episodes.jsonl").read_text().splitlines()) == 2
     with pytest.raises(ValueError, match="another spec"):
         evaluate_checkpoint(checkpoint, EvaluationSpec(task="insertion_usb", offsets=(12,), pairs_per_offset=1),
                             tmp_path / "cut")
