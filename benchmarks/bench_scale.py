@@ -8,13 +8,15 @@ records (checked: a mismatch is an error, not a figure). Ray is a local instance
 `--cpus` CPUs started here; its start-up is reported apart and not counted in any job.
 
 Per job: wall time from the `evaluate_checkpoint` call (checkpoint loading included) to the
-summary, episodes/s = episodes / wall, and the arrival time of each chunk's records. From
-those: start-up = time to the first chunk minus the local first chunk (an actor's start:
-process, imports, model load from the shipped bytes, simulators); overhead per chunk =
-median over chunks 2.. of (Ray gap between consecutive chunks - local gap for the same
-chunk), with 1 worker, where chunks play one after the other as locally. The projection
-for N nodes uses the measured local cost per control step (chunks 2..), the mean budget of
-the four offsets and the Ray overhead per chunk and start-up.
+summary, episodes/s = episodes / wall, the arrival time of each chunk's records and the
+time the worker spent playing it (ChunkResult.seconds). From those: start-up = time to
+the first chunk, Ray with 1 worker minus local (an actor's start: process, imports, model
+load from the shipped bytes, simulators); overhead per chunk = median over chunks 2.. of
+(gap between consecutive arrivals - time played), with 1 worker, where chunks play one
+after the other (the next one is dispatched before a result is stored, so the gap is the
+play time plus one round trip). The projection for N nodes uses the local cost per
+control step (chunks 2..), the mean budget of the four offsets, and Ray's overhead per
+chunk and start-up.
 
     .venv/bin/python benchmarks/bench_scale.py [--pairs 4] [--offset 12] [--cpus 2]
         [--nodes 1 4 16 64] [--node-cpus 16]
@@ -33,13 +35,15 @@ import statistics
 import sys
 import tempfile
 import time
+from collections.abc import Generator, Iterable
+from dataclasses import dataclass
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from cw_server.eval.backends import make_backend
-from cw_server.eval.backends.base import Backend
-from cw_server.eval.evaluation import Progress, evaluate_checkpoint
+from cw_server.eval.backends.base import Backend, ChunkResult, Work
+from cw_server.eval.evaluation import evaluate_checkpoint
 from cw_server.eval.spec import EvaluationSpec
 from cw_server.paths import REFERENCE_CHECKPOINT, REFERENCE_TASK
 
@@ -48,22 +52,53 @@ TIMING = {"plan_ms_median"}
 BUDGETS = (15, 30, 45, 60)  # steps of offsets 12, 24, 36, 48
 
 
-def timed_job(spec: EvaluationSpec, backend: Backend) -> tuple[float, list[float], list[dict]]:
-    """(wall s, arrival time of each chunk's records since the start, episode records)."""
-    arrivals: list[float] = []
-    start = time.perf_counter()
+class Recorded:
+    """A backend whose chunk results are kept with the time each reached the caller."""
 
-    def progress(_: Progress) -> None:
-        arrivals.append(time.perf_counter() - start)
+    def __init__(self, backend: Backend) -> None:
+        self.backend, self.name = backend, backend.name
+        self.start = time.perf_counter()
+        self.arrivals: list[tuple[float, ChunkResult]] = []
 
-    summary = evaluate_checkpoint(REFERENCE_CHECKPOINT, spec, backend=backend, on_progress=progress)
-    wall = time.perf_counter() - start
+    def play(self, work: Work, units: Iterable[int]) -> Generator[ChunkResult, None, None]:
+        for result in self.backend.play(work, units):
+            self.arrivals.append((time.perf_counter() - self.start, result))
+            yield result
+
+    def describe(self) -> dict:
+        return self.backend.describe()
+
+    def close(self) -> None:
+        self.backend.close()
+
+
+@dataclass
+class Run:
+    name: str
+    wall: float  # seconds from the evaluate_checkpoint call to the summary
+    arrivals: list[tuple[float, ChunkResult]]
+    records: list[dict]
+
+    def gaps(self) -> list[float]:
+        times = [t for t, _ in self.arrivals]
+        return [b - a for a, b in zip([0.0, *times[:-1]], times, strict=True)]
+
+    def played(self) -> list[float]:
+        return [r.seconds for _, r in self.arrivals]
+
+    def overhead(self) -> float:
+        """Median over chunks 2.. of (gap between consecutive chunks - time the worker played):
+        what the backend adds per chunk when chunks play one after the other."""
+        return statistics.median([g - p for g, p in zip(self.gaps()[1:], self.played()[1:], strict=True)])
+
+
+def timed_job(name: str, spec: EvaluationSpec, backend: Backend) -> Run:
+    recorded = Recorded(backend)
+    summary = evaluate_checkpoint(REFERENCE_CHECKPOINT, spec, backend=recorded)
+    wall = time.perf_counter() - recorded.start
     assert summary is not None
-    return wall, arrivals, [{k: v for k, v in e.items() if k not in TIMING} for e in summary["episodes"]]
-
-
-def gaps(arrivals: list[float]) -> list[float]:
-    return [b - a for a, b in zip([0.0, *arrivals[:-1]], arrivals, strict=True)]
+    return Run(name, wall, recorded.arrivals, [{k: v for k, v in e.items() if k not in TIMING}
+                                               for e in summary["episodes"]])
 
 
 def main() -> None:
@@ -82,49 +117,45 @@ def main() -> None:
     print(f"job: {REFERENCE_TASK}, offset {args.offset}, {episodes} pairs, 1 env and 1 thread per chunk; "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
 
-    local_wall, local_arrivals, reference = timed_job(spec, make_backend("local"))
+    local = timed_job("local (in-process)", spec, make_backend("local"))
     temp = tempfile.mkdtemp(prefix="cwray-", dir="/tmp")
     clock = time.perf_counter()
     ray.init(num_cpus=args.cpus, include_dashboard=False, _temp_dir=temp, _node_ip_address="127.0.0.1",
              log_to_driver=False)
     ray_start = time.perf_counter() - clock
     try:
-        runs = {}
-        for workers in (1, 2):
-            wall, arrivals, records = timed_job(spec, make_backend("ray", workers=workers))
-            if records != reference:
-                raise SystemExit(f"ray with {workers} workers played different records than the local backend")
-            runs[workers] = (wall, arrivals)
+        runs = [local] + [timed_job(f"ray, {w} worker{'s' if w > 1 else ''}", spec, make_backend("ray", workers=w))
+                          for w in (1, 2)]
     finally:
         ray.shutdown()
         shutil.rmtree(temp, ignore_errors=True)
+    for run in runs[1:]:
+        if run.records != local.records:
+            raise SystemExit(f"{run.name} played different records than the local backend")
+    one, two = runs[1], runs[2]
 
-    local_gaps = gaps(local_arrivals)
-    print(f"\nRay instance start ({args.cpus} CPUs, not counted below): {ray_start:.1f} s")
-    print("\n| backend | wall s | episodes/s | first chunk s | later chunks: median s |")
-    print("| --- | ---: | ---: | ---: | ---: |")
-    rows = [("local (in-process)", local_wall, local_arrivals)] + [
-        (f"ray, {w} worker{'s' if w > 1 else ''}", wall, arrivals) for w, (wall, arrivals) in runs.items()]
-    for name, wall, arrivals in rows:
-        later = statistics.median(gaps(arrivals)[1:]) if len(arrivals) > 1 else float("nan")
-        print(f"| {name} | {wall:.1f} | {episodes / wall:.3f} | {arrivals[0]:.1f} | {later:.2f} |")
+    print(f"\nRay instance start ({args.cpus} CPUs, not counted below): {ray_start:.1f} s; "
+          "records of every run identical to the local run's")
+    print("\n| backend | wall s | episodes/s | first chunk s | chunk played s (median) | overhead per chunk s |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: |")
+    for run in runs:
+        overhead = f"{run.overhead():.3f}" if run is not two else "(chunks overlap)"
+        print(f"| {run.name} | {run.wall:.1f} | {episodes / run.wall:.3f} | {run.arrivals[0][0]:.1f} | "
+              f"{statistics.median(run.played()):.2f} | {overhead} |")
 
-    one_gaps = gaps(runs[1][1])
-    startup = one_gaps[0] - local_gaps[0]
-    overhead = statistics.median([r - g for r, g in zip(one_gaps[1:], local_gaps[1:], strict=True)])
-    chunk = statistics.median(local_gaps[1:])
-    steps = [e["steps"] for e in reference]
-    step_cost = sum(local_gaps[1:]) / sum(steps[1:])  # the first chunk also pays for making the simulators
-    print(f"\nlocal cost per chunk (1 episode, median of chunks 2..): {chunk:.2f} s; "
-          f"per control step: {step_cost:.3f} s ({sum(steps)} steps in all)")
+    steps = [e["steps"] for e in local.records]
+    step_cost = sum(local.played()[1:]) / sum(steps[1:])  # the first chunk also made the simulators
+    startup = one.arrivals[0][0] - local.arrivals[0][0]
+    overhead = one.overhead()
+    print(f"\nlocal cost per control step (chunks 2..): {step_cost:.3f} s ({sum(steps)} steps in all)")
     print(f"Ray start-up per job (first chunk, ray 1 worker - local): {startup:.1f} s")
-    print(f"Ray overhead per chunk (1 worker, median of chunks 2.., ray gap - local gap): {overhead:+.2f} s")
-    print(f"speed-up of 2 workers over 1: {runs[1][0] / runs[2][0]:.2f}x")
+    print(f"Ray overhead per chunk (1 worker, chunks 2.., gap - played): {overhead:.3f} s")
+    print(f"speed-up of 2 workers over 1: {one.wall / two.wall:.2f}x")
 
     budget = statistics.mean(BUDGETS)
     print(f"\nProjection: {FULL_BENCHMARK} episodes (one submission), nodes of {args.node_cpus} CPUs, one worker "
           f"per CPU; an episode costs {budget:g} steps (the mean budget: none solved early, an upper bound) at "
-          "this run's cost per step, plus the Ray overhead per chunk and one start-up:")
+          "this run's local cost per step, plus the Ray overhead per chunk and one start-up:")
     print("| nodes | workers | episodes/s | hours |")
     print("| ---: | ---: | ---: | ---: |")
     per_chunk = budget * step_cost + max(overhead, 0.0)

@@ -75,6 +75,7 @@ class ChunkResult:
     records: list[dict]  # wire episode records (cw_server.eval.records), in the unit's pair order
     attempts: int  # 1 unless the unit was retried after its worker died or failed
     worker_pid: int  # the process that played it (on whichever node)
+    seconds: float  # how long that process spent playing it (what the backend adds is the rest)
 
 
 class ChunkFailed(RuntimeError):

@@ -7,6 +7,7 @@ whose process dies is restarted by the queue and resumes from its stored episode
 from __future__ import annotations
 
 import os
+import time
 from collections.abc import Generator, Iterable
 
 from cw_server.eval.backends.base import ChunkResult, Work
@@ -23,7 +24,10 @@ class LocalBackend:
         player = ChunkPlayer(work.loaded, work.spec)
         try:
             for unit in units:
-                yield ChunkResult(unit=unit, records=player.play(unit), attempts=1, worker_pid=os.getpid())
+                start = time.perf_counter()
+                records = player.play(unit)
+                yield ChunkResult(unit=unit, records=records, attempts=1, worker_pid=os.getpid(),
+                                  seconds=time.perf_counter() - start)
         finally:
             player.close()
 

@@ -21,6 +21,7 @@ its benchmark data differs from the server's.
 from __future__ import annotations
 
 import os
+import time
 from collections import Counter, deque
 from collections.abc import Generator, Iterable
 from pathlib import Path
@@ -49,8 +50,11 @@ class ChunkActor:
         torch.set_num_threads(spec.threads)
         self.player = ChunkPlayer(load_shipped(archive, sha256), spec)
 
-    def play(self, unit: int) -> tuple[list[dict], int]:
-        return self.player.play(unit), os.getpid()
+    def play(self, unit: int) -> tuple[list[dict], int, float]:
+        """The unit's records, this process's pid and the seconds it took."""
+        start = time.perf_counter()
+        records = self.player.play(unit)
+        return records, os.getpid(), time.perf_counter() - start
 
 
 def _reason(error: Exception) -> str:
@@ -128,7 +132,7 @@ class RayBackend:
                 (ref,), _ = ray.wait(list(running), num_returns=1)
                 actor, unit = running.pop(ref)
                 try:
-                    records, pid = ray.get(ref)
+                    records, pid, seconds = ray.get(ref)
                 except ray.exceptions.RayError as error:  # the worker died, or the unit raised
                     ray.kill(actor)
                     if attempts[unit] > self.retries:
@@ -138,7 +142,7 @@ class RayBackend:
                     continue
                 idle.append(actor)
                 dispatch()  # the next unit starts before this one's records are stored
-                yield ChunkResult(unit=unit, records=records, attempts=attempts[unit], worker_pid=pid)
+                yield ChunkResult(unit=unit, records=records, attempts=attempts[unit], worker_pid=pid, seconds=seconds)
         finally:
             for actor in started:
                 ray.kill(actor)
