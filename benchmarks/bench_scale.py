@@ -139,9 +139,9 @@ def main() -> None:
     print("\n| backend | wall s | episodes/s | first chunk s | chunk played s (median) | overhead per chunk s |")
     print("| --- | ---: | ---: | ---: | ---: | ---: |")
     for run in runs:
-        overhead = f"{run.overhead():.3f}" if run is not two else "(chunks overlap)"
+        added = f"{run.overhead():.3f}" if run is not two else "(chunks overlap)"
         print(f"| {run.name} | {run.wall:.1f} | {episodes / run.wall:.3f} | {run.arrivals[0][0]:.1f} | "
-              f"{statistics.median(run.played()):.2f} | {overhead} |")
+              f"{statistics.median(run.played()):.2f} | {added} |")
 
     steps = [e["steps"] for e in local.records]
     step_cost = sum(local.played()[1:]) / sum(steps[1:])  # the first chunk also made the simulators
