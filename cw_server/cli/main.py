@@ -5,7 +5,7 @@ import sys
 
 from cw_client import __version__
 from cw_client.commands import Command, build_parser, run
-from cw_server.cli import collect, demo, evaluate, keys, pairs, render, rollout, serve, tasks
+from cw_server.cli import collect, demo, evaluate, export_onnx, keys, pairs, render, rollout, serve, tasks
 from cw_server.paths import MissingAssetError
 
 COMMANDS = {
@@ -17,6 +17,8 @@ COMMANDS = {
     "tasks": Command("list the tasks with their benchmark pairs", tasks.add_arguments, tasks.run),
     "pairs": Command("rebuild or check the held-out initial-goal pairs", pairs.add_arguments, pairs.run),
     "evaluate": Command("score a world-model checkpoint on held-out pairs", evaluate.add_arguments, evaluate.run),
+    "export-onnx": Command("write a reference checkpoint as an ONNX checkpoint (contactworld-onnx/1)",
+                           export_onnx.add_arguments, export_onnx.run),
     "rollout-eval": Command("latent prediction error vs horizon with true, zero and random actions",
                             rollout.add_arguments, rollout.run),
     "collect": Command("record expert demonstrations into a resumable zarr dataset",

@@ -1,6 +1,7 @@
 """Score a world-model checkpoint on held-out pairs by planning with it: the benchmark's job.
 
-The checkpoint is loaded in the safe format (no submitted code runs), environments are
+The checkpoint is loaded in the safe format (no submitted code runs; the reference format or
+an ONNX checkpoint of any architecture, cw_server.model.kinds), environments are
 made with exactly the modalities the model consumes, and the selected pairs are played
 closed-loop with the CEM planner, once per planner seed. The result is the standard
 metrics summary (cw_client.metrics) plus provenance, so a checkpoint job and an
@@ -27,7 +28,7 @@ from cw_server.data.pairs import read_manifest
 from cw_server.env import make_env
 from cw_server.eval.records import wire_record
 from cw_server.eval.spec import EvaluationSpec
-from cw_server.model.checkpoint import load_checkpoint
+from cw_server.model.kinds import load_world_model
 from cw_server.planning.cem import CEMConfig, CEMPlanner
 from cw_server.planning.runner import run_pairs_parallel
 from cw_server.provenance import now, software_versions
@@ -86,7 +87,7 @@ def evaluate_checkpoint(checkpoint: str | os.PathLike, spec: EvaluationSpec, out
                         should_stop: Callable[[], bool] | None = None) -> dict | None:
     """The metrics summary of `checkpoint` on `spec`; written to out_dir/metrics_summary.json
     when given. Returns None when `should_stop()` turned true between chunks (cancelled)."""
-    loaded = load_checkpoint(checkpoint)
+    loaded = load_world_model(checkpoint, threads=spec.threads)
     if loaded.task is not None and loaded.task != spec.task:
         raise ValueError(f"the checkpoint was trained for task {loaded.task!r}, not {spec.task!r}")
     started = now()

@@ -3,10 +3,11 @@
 At each control step the current observation is encoded once to z_t; CEM samples
 `samples` action sequences (H steps, actions in [-1, 1]) from a diagonal Gaussian, rolls
 all of them out in one batched `model.rollout` from z_t, scores each by the terminal cost
-||planning_latent(z_hat_{t+H}) - z_g||^2, keeps the `elites` cheapest and refits the
-Gaussian to them, `iterations` times. The first action of the final mean is executed; the
-next step starts from that mean shifted by one step (warm start). The goal z_g is encoded
-once per episode, in `reset`. Paper defaults: 100 samples, 8 elites, 4 iterations, H = 6.
+||planning_latent(z_hat_{t+H}) - z_g||^2 (or the model's own `terminal_cost`), keeps the
+`elites` cheapest and refits the Gaussian to them, `iterations` times. The first action of
+the final mean is executed; the next step starts from that mean shifted by one step (warm
+start). The goal z_g is encoded once per episode, in `reset`. Paper defaults: 100
+samples, 8 elites, 4 iterations, H = 6.
 
 Batching. The planner holds N environments at once: goal latents (N, P), means (N, H, A)
 and one torch.Generator per environment. `plan_batch` encodes the N observations in one
@@ -47,7 +48,9 @@ class PlanningModel(Protocol):
     `config.modalities` are the observation keys `encode` consumes and `config.action_dim`
     the action size. `encode(obs)` maps {key: (B, *shape) tensor in the observation's raw
     dtype} to z (B, D); `rollout(z0 (B, D), actions (B, H, A))` returns the predicted
-    z_1..z_H (B, H, D); `planning_latent(z)` is the part of z the cost compares."""
+    z_1..z_H (B, H, D); `planning_latent(z)` is the part of z the cost compares. A model
+    may also define `terminal_cost(predicted (n, S, P), goal (n, 1, P)) -> (n, S)` (an ONNX
+    checkpoint's cost.onnx); without it the cost is the squared distance."""
 
     config: Any
 
@@ -159,6 +162,11 @@ def observation_batch(batch: Mapping[str, Any] | Sequence[Mapping[str, Any]],
     return tensors, sizes.pop()
 
 
+def squared_distance(predicted: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+    """The default terminal cost ||predicted - goal||^2 over the last axis."""
+    return ((predicted - goal) ** 2).sum(-1)
+
+
 def _single(obs: Mapping[str, Any]) -> dict[str, Any]:
     return {key: np.asarray(value)[None] if not isinstance(value, torch.Tensor) else value[None]
             for key, value in obs.items()}
@@ -175,6 +183,7 @@ class CEMPlanner:
         if isinstance(model, torch.nn.Module):
             model.eval()
         self._rollout = candidate_rollout(model, config.rollout_precision)
+        self._cost = getattr(model, "terminal_cost", squared_distance)
         self._goal: torch.Tensor | None = None  # (N, P)
         self._mean: torch.Tensor | None = None  # (N, H, A)
         self._generators: list[torch.Generator] = []
@@ -259,7 +268,7 @@ class CEMPlanner:
             candidates = (mean[:, None] + std[:, None] * noise).clamp_(-1.0, 1.0)
             final = self._rollout(z0, candidates.reshape(n * S, H, A))[:, -1]  # one batch
             predicted = self.model.planning_latent(final).float().reshape(n, S, -1)
-            cost = ((predicted - goal) ** 2).sum(-1)  # (n, S)
+            cost = self._cost(predicted, goal)  # (n, S)
             order = torch.argsort(cost, dim=1, stable=True)[:, :E]  # ties broken by sample index
             elite_cost = torch.gather(cost, 1, order)
             elites = torch.gather(candidates, 1, order[:, :, None, None].expand(n, E, H, A))

@@ -79,6 +79,9 @@ class Submissions:
         if checked["task"] is not None and checked["task"] != task:
             raise InvalidArgument(f"the checkpoint was trained for task {checked['task']!r}, not {task!r}")
         spec = spec_from_body(body, task, self.job_threads, self.limits)
+        if spec.rollout_precision not in checked["rollout_precisions"]:
+            raise InvalidArgument(f"this checkpoint plans at rollout precision {checked['rollout_precisions']}, "
+                                  f"not {spec.rollout_precision!r}")
         job_id = self.jobs.new_id()
         self.uploads.take(upload_id, self.jobs.folder(job_id) / "checkpoint.tar")
         job = Job(id=job_id, name=spec.name or checked["checkpoint_sha256"][:12], task=task, spec=spec.to_dict(),

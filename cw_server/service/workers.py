@@ -135,15 +135,18 @@ def wire_action(value) -> np.ndarray:
 
 
 def _validator_handler() -> Callable[[dict], tuple[dict, dict]]:
-    from cw_server.model.checkpoint import CheckpointError, load_checkpoint
+    from cw_server.model.checkpoint import CheckpointError
+    from cw_server.model.kinds import load_world_model
+    from cw_server.planning.precision import ROLLOUT_PRECISIONS
 
     def handle(message: dict) -> tuple[dict, dict]:
         try:
-            loaded = load_checkpoint(message["body"]["path"])
+            loaded = load_world_model(message["body"]["path"], validate_only=True)
         except CheckpointError as error:
             raise InvalidArgument(f"{type(error).__name__}: {error}") from None
         return {}, {"checkpoint_sha256": loaded.sha256, "task": loaded.task,
-                    "modalities": list(loaded.config.modalities)}
+                    "modalities": list(loaded.config.modalities),
+                    "rollout_precisions": list(getattr(loaded, "rollout_precisions", ROLLOUT_PRECISIONS))}
 
     return handle
 

@@ -1,0 +1,24 @@
+"""`cw-server export-onnx`: write a reference checkpoint as a `contactworld-onnx/1` archive."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--checkpoint", type=Path, required=True, help="reference checkpoint folder or archive")
+    parser.add_argument("--out", type=Path, required=True, help="the ONNX checkpoint archive to write (.tar)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from cw_server.model.checkpoint import CheckpointError  # torch and onnx: only when exporting
+    from cw_server.model.onnx.export import export_onnx
+
+    try:
+        digest = export_onnx(args.checkpoint, args.out)
+    except (CheckpointError, FileNotFoundError) as error:
+        print(f"cw-server export-onnx: {error}", file=sys.stderr)
+        return 2
+    print(f"{args.out}: contactworld-onnx/1, sha256 {digest}")
+    return 0
