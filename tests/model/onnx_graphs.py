@@ -1,0 +1,76 @@
+"""Tiny hand-built ONNX graphs for the validator tests: a valid point-cloud checkpoint to
+mutate into each thing the server must refuse."""
+from __future__ import annotations
+
+import numpy as np
+import onnx
+from onnx import TensorProto, helper, numpy_helper
+
+from cw_server.model.onnx.format import ENCODER, FORMAT, PREDICTOR, write_archive
+
+LATENT, ACTIONS = 4, 6
+OPSET = 17
+
+
+def config(**changes) -> dict:
+    base = {"format": FORMAT, "task": "insertion_usb", "observations": {"pointcloud": {"shape": [1024, 6],
+                                                                                       "dtype": "float32"}},
+            "action_dim": ACTIONS, "latent_shape": [LATENT]}
+    return {**base, **changes}
+
+
+def model(nodes, inputs, outputs, initializers=(), opset=OPSET, **kwargs) -> onnx.ModelProto:
+    graph = helper.make_graph(list(nodes), "g", list(inputs), list(outputs), list(initializers))
+    made = helper.make_model(graph, opset_imports=[helper.make_opsetid("", opset)], **kwargs)
+    made.ir_version = 8
+    return made
+
+
+def weights(name: str, shape: tuple[int, ...], seed: int = 0) -> TensorProto:
+    return numpy_helper.from_array(np.random.default_rng(seed).standard_normal(shape).astype(np.float32), name)
+
+
+def encoder(batch="batch", latent=LATENT, weight: TensorProto | None = None,
+            input_name="pointcloud") -> onnx.ModelProto:
+    """pointcloud (B, 1024, 6) -> mean over points @ W (6, latent) -> latent (B, latent)."""
+    return model([helper.make_node("ReduceMean", [input_name], ["pooled"], axes=[1], keepdims=0),
+                  helper.make_node("MatMul", ["pooled", "W"], ["latent"])],
+                 [helper.make_tensor_value_info(input_name, TensorProto.FLOAT, [batch, 1024, 6])],
+                 [helper.make_tensor_value_info("latent", TensorProto.FLOAT, [batch, latent])],
+                 [weight if weight is not None else weights("W", (6, latent))])
+
+
+def predictor() -> onnx.ModelProto:
+    """next_latent = latent + action @ W (6, latent)."""
+    return model([helper.make_node("MatMul", ["action", "W"], ["delta"]),
+                  helper.make_node("Add", ["latent", "delta"], ["next_latent"])],
+                 [helper.make_tensor_value_info("latent", TensorProto.FLOAT, ["batch", LATENT]),
+                  helper.make_tensor_value_info("action", TensorProto.FLOAT, ["batch", ACTIONS])],
+                 [helper.make_tensor_value_info("next_latent", TensorProto.FLOAT, ["batch", LATENT])],
+                 [weights("W", (ACTIONS, LATENT), seed=1)])
+
+
+def runaway_encoder() -> onnx.ModelProto:
+    """A valid encoder whose latent waits on a Loop of 10^12 iterations."""
+    body = helper.make_graph(
+        [helper.make_node("Identity", ["cond_in"], ["cond_out"]), helper.make_node("Identity", ["x_in"], ["x_out"])],
+        "body", [helper.make_tensor_value_info("i", TensorProto.INT64, []),
+                 helper.make_tensor_value_info("cond_in", TensorProto.BOOL, []),
+                 helper.make_tensor_value_info("x_in", TensorProto.FLOAT, None)],
+        [helper.make_tensor_value_info("cond_out", TensorProto.BOOL, []),
+         helper.make_tensor_value_info("x_out", TensorProto.FLOAT, None)])
+    return model([helper.make_node("ReduceMean", ["pointcloud"], ["pooled"], axes=[1], keepdims=0),
+                  helper.make_node("MatMul", ["pooled", "W"], ["projected"]),
+                  helper.make_node("Loop", ["M", "c", "projected"], ["latent"], body=body)],
+                 [helper.make_tensor_value_info("pointcloud", TensorProto.FLOAT, ["batch", 1024, 6])],
+                 [helper.make_tensor_value_info("latent", TensorProto.FLOAT, ["batch", LATENT])],
+                 [weights("W", (6, LATENT)), numpy_helper.from_array(np.array(10**12, np.int64), "M"),
+                  numpy_helper.from_array(np.array(True), "c")])
+
+
+def archive(path, graphs: dict[str, onnx.ModelProto | bytes] | None = None, **config_changes) -> str:
+    """Write a checkpoint tar (default: the valid encoder + predictor) to PATH."""
+    graphs = {ENCODER: encoder(), PREDICTOR: predictor()} if graphs is None else graphs
+    data = {name: g if isinstance(g, bytes) else g.SerializeToString() for name, g in graphs.items()}
+    write_archive(path, config(**config_changes), data)
+    return str(path)
