@@ -54,8 +54,8 @@ def _export(module: nn.Module, args: tuple, inputs: list[str], output: str, axes
     buffer = io.BytesIO()
     with warnings.catch_warnings():  # the tracer's notes on shape checks and the RNN export's on batch_first
         warnings.simplefilter("ignore")
-        torch.onnx.export(module, args, buffer,  # type: ignore[arg-type]  # a file object works too dynamo=False, opset_version=OPSET, input_names=inputs,
-                          output_names=[output], dynamic_axes=axes)
+        torch.onnx.export(module, args, buffer, dynamo=False, opset_version=OPSET,  # type: ignore[arg-type]
+                          input_names=inputs, output_names=[output], dynamic_axes=axes)  # (a file object works)
     return buffer.getvalue()
 
 
