@@ -7,14 +7,21 @@
     and front + tactile RGB at paper size, beside one bare forward pass of the same model
     (encode one observation + one rollout of the 100 x 6 batch) timed in the same run;
     target: <= 50 ms median for point cloud + force field;
+  * the same CEM step for the reference architecture exported to ONNX (contactworld-onnx/1,
+    issue 14) and planned through onnxruntime (OnnxWorldModel, the server's path), beside
+    torch in the same run: float32 on both, and each runtime's fastest precision (torch:
+    int8 GRU; onnxruntime: float32 is its fastest for this graph, whose rollout is one ONNX
+    GRU operator that neither dynamic quantisation nor the CPU provider's float16 covers);
   * training steps per second (batch 64, horizon 2) for the same models.
 
-    python benchmarks/bench_model.py [--threads 2] [--plans 30]
+    python benchmarks/bench_model.py [--threads 2] [--plans 30] [--onnx-only]
 """
 from __future__ import annotations
 
 import argparse
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -80,6 +87,38 @@ def _latency(config: ModelConfig, precision: str, plans: int) -> dict:
     return {"plan": _percentiles(plan_ms), "bare": _percentiles(bare_ms), "latent": model.latent_size}
 
 
+def _onnx_latency(config: ModelConfig, plans: int, threads: int) -> dict:
+    """The CEM step of `config`'s reference model exported to ONNX and run by onnxruntime."""
+    from cw_server.model.onnx.export import reference_graphs, reference_manifest
+    from cw_server.model.onnx.format import archive_bytes
+    from cw_server.model.onnx.runtime import SessionLimits, load_onnx_checkpoint
+
+    torch.manual_seed(0)
+    model = WorldModel(config).eval()  # the same weights as _latency's (same seed)
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "model.tar"
+        path.write_bytes(archive_bytes(reference_manifest(model, None, {}), reference_graphs(model)))
+        onnx_model = load_onnx_checkpoint(path, session=SessionLimits(threads=threads)).model
+    frames = _observations(config.modalities, plans + 1)
+    planner = CEMPlanner(onnx_model)
+    planner.reset(frames[-1])
+    planner.plan(frames[0])  # warm-up
+    plan_ms = []
+    for obs in frames[:plans]:
+        start = time.perf_counter()
+        planner.plan(obs)
+        plan_ms.append((time.perf_counter() - start) * 1e3)
+    bare_ms = []
+    actions = torch.zeros(CEMConfig().samples, CEMConfig().horizon, config.action_dim)
+    for obs in frames[:plans]:
+        batch = {k: torch.from_numpy(np.asarray(v)[None]) for k, v in obs.items()}
+        start = time.perf_counter()
+        z = onnx_model.encode(batch)
+        onnx_model.rollout(z.expand(actions.shape[0], -1), actions)
+        bare_ms.append((time.perf_counter() - start) * 1e3)
+    return {"plan": _percentiles(plan_ms), "bare": _percentiles(bare_ms), "latent": model.latent_size}
+
+
 def _training_rate(config: ModelConfig, steps: int = 3, batch: int = 64) -> float:
     torch.manual_seed(0)
     model = WorldModel(config).train()
@@ -104,8 +143,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--plans", type=int, default=30)
+    parser.add_argument("--onnx-only", action="store_true",
+                        help="only the torch-vs-onnxruntime CEM step of point cloud + force field")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    if args.onnx_only:
+        _onnx_table(args.threads, args.plans)
+        return
     print("parameters at paper size (latent 512, IMPALA 16/32/32 at 256 px, PointNet 64-512, taxel MLP 64)")
     print(f"{'visual':<12}{'none':>10}{'+depth':>10}{'+rgb':>10}{'+ff':>10}   paper")
     configs = paper_combinations(6)
@@ -123,6 +167,19 @@ def main() -> None:
         rate = rates.setdefault(config, _training_rate(config))
         print(f"{name:<32}{r['latent']:>7}{r['plan'][0]:>13.1f}{r['plan'][1]:>10.1f}{r['bare'][0]:>17.1f}"
               f"{r['bare'][1]:>10.1f}{rate:>15.2f}")
+
+    print()
+    _onnx_table(args.threads, args.plans)
+
+
+def _onnx_table(threads: int, plans: int) -> None:
+    print(f"reference architecture pc + FF, CEM step: torch vs onnxruntime, {threads} threads, {plans} plans (ms)")
+    print(f"{'runtime, precision':<32}{'plan median':>13}{'plan p95':>10}{'bare fwd median':>17}{'bare p95':>10}")
+    rows = {"torch, float32": _latency(POINTCLOUD_FF, "float32", plans),
+            "torch, int8 (its fastest)": _latency(POINTCLOUD_FF, "int8", plans),
+            "onnxruntime, float32": _onnx_latency(POINTCLOUD_FF, plans, threads)}
+    for name, r in rows.items():
+        print(f"{name:<32}{r['plan'][0]:>13.1f}{r['plan'][1]:>10.1f}{r['bare'][0]:>17.1f}{r['bare'][1]:>10.1f}")
 
 
 if __name__ == "__main__":

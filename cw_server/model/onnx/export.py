@@ -78,9 +78,9 @@ def reference_graphs(model: WorldModel) -> dict[str, bytes]:
     return {ENCODER: encoder, ROLLOUT: rollout}
 
 
-def reference_manifest(loaded) -> dict:
-    """config.json of the export of LOADED (a reference LoadedCheckpoint)."""
-    config, model = loaded.config, loaded.model
+def reference_manifest(model: WorldModel, task: str | None, provenance_: dict) -> dict:
+    """config.json of the export of MODEL (PROVENANCE_ is completed with the export's own)."""
+    config = model.config
     return {
         "format": FORMAT,
         "observations": {k: {"shape": list(MODALITY_SPECS[k].shape), "dtype": MODALITY_SPECS[k].dtype.name}
@@ -88,9 +88,8 @@ def reference_manifest(loaded) -> dict:
         "action_dim": config.action_dim,
         "latent_shape": [model.latent_size],
         "planning_slice": [0, config.latent_dim] if config.plan_cost == "visual" else None,
-        "task": loaded.task,
-        "provenance": {"exported_from": loaded.sha256, "source_format": loaded.metadata["format"],
-                       "source_model": config.to_dict(), "created": provenance.now(),
+        "task": task,
+        "provenance": {**provenance_, "source_model": config.to_dict(), "created": provenance.now(),
                        "torch": torch.__version__, "opset": OPSET},
     }
 
@@ -103,7 +102,8 @@ def export_onnx(checkpoint: str | os.PathLike, out: str | os.PathLike) -> str:
     assert isinstance(loaded.model, WorldModel)  # the only architecture the reference loader builds
     with torch.random.fork_rng(devices=[]):
         graphs = reference_graphs(loaded.model)
-    manifest = reference_manifest(loaded)
+    manifest = reference_manifest(loaded.model, loaded.task, {"exported_from": loaded.sha256,
+                                                              "source_format": loaded.metadata["format"]})
     digest = write_archive(out, manifest, graphs)
     try:
         load_onnx_checkpoint(out, probe=True)  # exactly what the server's validator does
