@@ -129,3 +129,9 @@ def test_a_crafted_graph_is_refused_at_submission_with_its_reason(client, tmp_pa
 def test_an_onnx_model_is_refused_a_rollout_precision_it_cannot_plan_at(client, archives):
     with pytest.raises(InvalidArgument, match="rollout precision"):
         submit_checkpoint(client, archives["mlp"], "insertion_usb", rollout_precision="int8", **SLICE)
+
+
+def test_the_guide_shows_the_export_script_the_tests_run():
+    guide = (ROOT / "docs/own_world_model.md").read_text()
+    script = (ROOT / "docs/examples/export_own_model.py").read_text()
+    assert f"```python\n{script}```" in guide
