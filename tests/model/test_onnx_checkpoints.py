@@ -220,6 +220,15 @@ def test_the_planner_encodes_goals_once_and_rolls_out_every_candidate_in_one_bat
     assert model.dynamics.batches == [3 * cfg.samples] * (cfg.horizon * cfg.iterations * 2)
 
 
+def test_sessions_use_the_configured_threads_and_the_capped_arena(tmp_path):
+    model = load_onnx_checkpoint(g.archive(tmp_path / "model.tar"), session=SessionLimits(threads=3)).model
+    for graph in (model.encoder, model.dynamics):
+        options = graph.session.get_session_options()
+        assert (options.intra_op_num_threads, options.inter_op_num_threads) == (3, 1)
+        assert options.get_session_config_entry("session.use_env_allocators") == "1"
+        assert graph.session.get_providers() == ["CPUExecutionProvider"]
+
+
 def test_cost_onnx_replaces_the_squared_distance(tmp_path):
     l1 = g.model([helper.make_node("Sub", ["predicted", "goal"], ["d"]), helper.make_node("Abs", ["d"], ["a"]),
                   helper.make_node("ReduceSum", ["a", "axes"], ["cost"], keepdims=0)],
