@@ -16,7 +16,8 @@ def _ints(text: str) -> tuple[int, ...]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--checkpoint", type=Path, required=True, help="checkpoint folder or archive")
+    parser.add_argument("--checkpoint", type=Path, required=True,
+                        help="checkpoint folder or archive (the reference format or contactworld-onnx/1)")
     parser.add_argument("--task", required=True)
     parser.add_argument("--pairs-per-offset", type=int, default=None,
                         help="the first N pairs per offset (default: all)")
@@ -34,6 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from cw_server.eval.evaluation import Progress, evaluate_checkpoint  # torch: only when evaluating
     from cw_server.model.checkpoint import CheckpointError
+    from cw_server.model.onnx.runtime import OnnxRunError
 
     def progress(p: Progress) -> None:
         last = p.last or {}
@@ -46,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
                               seeds=args.seeds, envs=args.envs, threads=args.threads,
                               rollout_precision=args.rollout_precision)
         summary = evaluate_checkpoint(args.checkpoint, spec, args.out, on_progress=progress)
-    except (CheckpointError, KeyError, ValueError, FileNotFoundError) as error:
+    except (CheckpointError, OnnxRunError, KeyError, ValueError, FileNotFoundError) as error:
         print(f"cw-server evaluate: {error}", file=sys.stderr)
         return 2
     print(file=sys.stderr)
