@@ -111,14 +111,6 @@ class OnnxConfig:
             return self.latent_size
         return self.planning_slice[1] - self.planning_slice[0]
 
-    def to_dict(self) -> dict:
-        """The manifest a writer puts in config.json for this config (extra keys kept)."""
-        return {**self.manifest, "format": FORMAT,
-                "observations": {k: {"shape": list(s), "dtype": d} for k, (s, d) in self.observations.items()},
-                "action_dim": self.action_dim, "latent_shape": list(self.latent_shape),
-                "planning_slice": None if self.planning_slice is None else list(self.planning_slice),
-                "task": self.task}
-
 
 def _is_int(value: Any) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
@@ -285,10 +277,9 @@ def read_archive(path: str | os.PathLike, limits: OnnxLimits = DEFAULT_LIMITS, *
     return parse_config(members[CONFIG], limits), members, digest
 
 
-def archive_bytes(config: OnnxConfig | dict, graphs: dict[str, bytes]) -> bytes:
-    """The canonical archive of CONFIG (or a manifest dict) and GRAPHS: uncompressed ustar,
-    members in MEMBER_ORDER with fixed metadata, so the same model always packs to the same bytes."""
-    manifest = config.to_dict() if isinstance(config, OnnxConfig) else config
+def archive_bytes(manifest: dict, graphs: dict[str, bytes]) -> bytes:
+    """The canonical archive of MANIFEST (config.json's content) and GRAPHS: uncompressed
+    ustar, members in MEMBER_ORDER with fixed metadata, so a model always packs to the same bytes."""
     text = json.dumps(manifest, indent=2, sort_keys=True, allow_nan=False, ensure_ascii=False) + "\n"
     members = {CONFIG: text.encode("utf-8"), **graphs}
     out = io.BytesIO()
@@ -302,10 +293,10 @@ def archive_bytes(config: OnnxConfig | dict, graphs: dict[str, bytes]) -> bytes:
     return out.getvalue()
 
 
-def write_archive(path: str | os.PathLike, config: OnnxConfig | dict, graphs: dict[str, bytes]) -> str:
+def write_archive(path: str | os.PathLike, manifest: dict, graphs: dict[str, bytes]) -> str:
     """Write the canonical archive (see `archive_bytes`) to PATH atomically; returns its sha256."""
     path = Path(path)
-    data = archive_bytes(config, graphs)
+    data = archive_bytes(manifest, graphs)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, temp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:

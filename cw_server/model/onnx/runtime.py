@@ -207,6 +207,7 @@ def load_onnx_checkpoint(path, *, limits: OnnxLimits = DEFAULT_LIMITS, session: 
     graphs = {name: data for name, data in members.items() if name.endswith(".onnx")}
     for name, data in graphs.items():
         check_graph(name, data, config, limits)
+    _register_arena(session.arena_bytes)
     try:
         model = OnnxWorldModel(config, graphs, session)
     except Exception as error:  # noqa: BLE001 - onnxruntime's own exception types
