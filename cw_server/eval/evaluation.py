@@ -29,9 +29,10 @@ from cw_server.env import make_env
 from cw_server.eval.records import wire_record
 from cw_server.eval.spec import EvaluationSpec
 from cw_server.model.kinds import load_world_model
+from cw_server.model.onnx.format import FORMAT as ONNX_FORMAT
 from cw_server.planning.cem import CEMConfig, CEMPlanner
 from cw_server.planning.runner import run_pairs_parallel
-from cw_server.provenance import now, software_versions
+from cw_server.provenance import now, package_version, software_versions
 
 EPISODES_FILE = "episodes.jsonl"
 SUMMARY_FILE = "metrics_summary.json"
@@ -128,6 +129,9 @@ def evaluate_checkpoint(checkpoint: str | os.PathLike, spec: EvaluationSpec, out
                           "envs": spec.envs, "threads": spec.threads}
     summary["provenance"] = provenance(started, time.perf_counter() - clock, checkpoint_sha256=loaded.sha256,
                                        threads=spec.threads)
+    summary["provenance"]["checkpoint_format"] = loaded.metadata["format"]
+    if loaded.metadata["format"] == ONNX_FORMAT:  # the runtime that executed the submitted graphs
+        summary["provenance"]["onnxruntime"] = package_version("onnxruntime")
     if out_dir is not None:
         write_json(out_dir / SUMMARY_FILE, summary)
     return summary

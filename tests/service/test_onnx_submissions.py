@@ -7,6 +7,7 @@ import hashlib
 import importlib.util
 from pathlib import Path
 
+import onnxruntime
 import pytest
 import torch
 from torch import nn
@@ -107,6 +108,8 @@ def test_an_onnx_world_model_is_planned_on_the_server_and_scored(name, archives,
     digest = hashlib.sha256(archives[name].read_bytes()).hexdigest()
     assert summary["submission"] == {"kind": "checkpoint", "name": name, "checkpoint_sha256": digest}
     assert summary["planner"]["samples"] == 100 and summary["planner"]["horizon"] == 6
+    assert summary["provenance"]["checkpoint_format"] == "contactworld-onnx/1"
+    assert summary["provenance"]["onnxruntime"] == onnxruntime.__version__
     (episode,) = summary["episodes"]
     assert episode["offset"] == 12 and episode["pair"] == 0 and 1 <= episode["steps"] <= episode["budget"]
     assert episode["planning_cost"] is not None and len(episode["actions"]) == episode["steps"]
