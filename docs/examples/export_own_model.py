@@ -103,11 +103,11 @@ def write_checkpoint(path: str, config: dict, graphs: dict[str, bytes]) -> None:
             tf.addfile(info, io.BytesIO(data))
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", required=True, help="the checkpoint archive to write (.tar)")
     parser.add_argument("--task", default="insertion_usb")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     torch.manual_seed(0)
     latent, action_dim = 32, 6
     encoder, predictor = PointMLPEncoder(latent), MLPPredictor(latent, action_dim)

@@ -76,16 +76,11 @@ class WeightedDistance(nn.Module):
 
 @pytest.fixture(scope="module")
 def archives(tmp_path_factory):
-    """The guide's MLP model (predictor.onnx, planning on part of the latent) and a transformer
-    (rollout.onnx over point cloud + force field, with cost.onnx)."""
+    """What the guide's export script writes (an MLP over the point cloud, predictor.onnx) and a
+    transformer (rollout.onnx over point cloud + force field, with cost.onnx) exported with its functions."""
     example, folder = _example(), tmp_path_factory.mktemp("onnx_models")
+    example.main(["--out", str(folder / "mlp.tar")])
     torch.manual_seed(0)
-    mlp_config = {"format": "contactworld-onnx/1", "task": "insertion_usb",
-                  "observations": {"pointcloud": example.POINTCLOUD}, "action_dim": 6, "latent_shape": [32],
-                  "planning_slice": [0, 24], "provenance": {"model": "point MLP + MLP predictor"}}
-    example.write_checkpoint(folder / "mlp.tar", mlp_config, {
-        "encoder.onnx": example.encoder_graph(example.PointMLPEncoder(32), mlp_config["observations"]),
-        "predictor.onnx": example.predictor_graph(example.MLPPredictor(32, 6), [32], 6)})
     transformer_config = {"format": "contactworld-onnx/1", "task": None, "action_dim": 6, "latent_shape": [32],
                           "observations": {"pointcloud": example.POINTCLOUD, "tactile_force_field_right": FORCE_FIELD}}
     example.write_checkpoint(folder / "transformer.tar", transformer_config, {
