@@ -1,8 +1,8 @@
 """Bounded onnxruntime sessions for validated graphs, and the model the CEM planner plans with.
 
-Sessions run on the CPU provider only, with the configured intra-op threads, one inter-op
-thread, the ONNX (never the ORT flatbuffer) loader, and every allocation drawn from one
-arena per process whose size is capped (`SessionLimits.arena_bytes`: a graph that asks for
+Sessions run on the CPU provider only, with the configured intra-op threads (not spinning
+when idle), one inter-op thread, the ONNX (never the ORT flatbuffer) loader, and every
+allocation drawn from one arena per process whose size is capped (`SessionLimits.arena_bytes`: a graph that asks for
 more fails its call instead of taking the machine's memory). No custom-op library is
 ever registered. A forward pass that runs longer than `SessionLimits.timeout_s` is stopped
 by onnxruntime's terminate flag, set from a timer thread, and raises `ForwardTimeout`.
@@ -91,6 +91,8 @@ class Graph:
         options.log_severity_level = 4  # failures surface as exceptions, not stderr noise
         options.add_session_config_entry("session.use_env_allocators", "1")
         options.add_session_config_entry("session.load_model_format", "ONNX")
+        # idle pool threads sleep instead of spinning: the job's simulator shares these cores
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         self.member, self.timeout_s = member, limits.timeout_s
         self.session = ort.InferenceSession(data, options, providers=["CPUExecutionProvider"])
 
