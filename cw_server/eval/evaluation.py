@@ -1,6 +1,7 @@
 """Score a world-model checkpoint on held-out pairs by planning with it: the benchmark's job.
 
-The checkpoint is loaded in the safe format (no submitted code runs), environments are
+The checkpoint is loaded in the safe format (no submitted code runs; the reference format or
+an ONNX checkpoint of any architecture, cw_server.model.kinds), environments are
 made with exactly the modalities the model consumes, and the selected pairs are played
 closed-loop with the CEM planner, once per planner seed. The result is the standard
 metrics summary (cw_client.metrics) plus provenance, so a checkpoint job and an
@@ -33,9 +34,10 @@ from cw_server.data.pairs import read_manifest
 from cw_server.eval.backends.base import Backend, EpisodeKey, Work, episode_key
 from cw_server.eval.backends.local import LocalBackend
 from cw_server.eval.spec import EvaluationSpec
-from cw_server.model.checkpoint import load_checkpoint
+from cw_server.model.kinds import load_world_model
+from cw_server.model.onnx.format import FORMAT as ONNX_FORMAT
 from cw_server.planning.cem import CEMConfig
-from cw_server.provenance import now, software_versions
+from cw_server.provenance import now, package_version, software_versions
 
 EPISODES_FILE = "episodes.jsonl"
 SUMMARY_FILE = "metrics_summary.json"
@@ -105,7 +107,7 @@ def evaluate_checkpoint(checkpoint: str | os.PathLike, spec: EvaluationSpec, out
     work in episode keys (default: the checkpoint's digest). Returns None when
     `should_stop()` turned true between chunks (cancelled); raises ChunkFailed when a
     chunk could not be played within the backend's retries."""
-    loaded = load_checkpoint(checkpoint)  # validated here, once, whatever plays the episodes
+    loaded = load_world_model(checkpoint, threads=spec.threads)  # validated here, once, whatever plays the episodes
     if loaded.task is not None and loaded.task != spec.task:
         raise ValueError(f"the checkpoint was trained for task {loaded.task!r}, not {spec.task!r}")
     job = job or loaded.sha256[:12]
@@ -144,6 +146,9 @@ def evaluate_checkpoint(checkpoint: str | os.PathLike, spec: EvaluationSpec, out
                           "envs": spec.envs, "threads": spec.threads}
     summary["provenance"] = {**provenance(started, time.perf_counter() - clock, checkpoint_sha256=loaded.sha256,
                                           threads=spec.threads), "backend": backend.describe()}
+    summary["provenance"]["checkpoint_format"] = loaded.metadata["format"]
+    if loaded.metadata["format"] == ONNX_FORMAT:  # the runtime that executed the submitted graphs
+        summary["provenance"]["onnxruntime"] = package_version("onnxruntime")
     if out_dir is not None:
         write_json(out_dir / SUMMARY_FILE, summary)
     return summary

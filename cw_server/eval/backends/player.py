@@ -15,18 +15,20 @@ from typing import cast
 from cw_server.env import make_env
 from cw_server.eval.records import wire_record
 from cw_server.eval.spec import EvaluationSpec
-from cw_server.model.checkpoint import LoadedCheckpoint, load_checkpoint
+from cw_server.model.kinds import load_world_model
 from cw_server.planning.cem import CEMConfig, CEMPlanner, PlanningModel
 from cw_server.planning.runner import run_pairs_parallel
 
 
 class ChunkPlayer:
-    def __init__(self, loaded: LoadedCheckpoint, spec: EvaluationSpec) -> None:
-        self.model, self.spec = cast(PlanningModel, loaded.model), spec  # a WorldModel is one
+    def __init__(self, loaded, spec: EvaluationSpec) -> None:
+        """`loaded`: what cw_server.model.kinds.load_world_model returns (either kind)."""
+        self.model, self.spec = cast(PlanningModel, loaded.model), spec  # both kinds' models are one
         self.units = spec.chunks()
         self.wire = spec.wire_indices()
         total = sum(len(pairs) for _, pairs in self.units)
-        self.envs = [make_env(spec.task, modalities=loaded.config.modalities) for _ in range(min(spec.envs, total))]
+        modalities = loaded.model.config.modalities
+        self.envs = [make_env(spec.task, modalities=modalities) for _ in range(min(spec.envs, total))]
 
     def play(self, unit: int) -> list[dict]:
         """The wire records of unit `unit` (spec.chunks()[unit]), in its pair order."""
@@ -40,12 +42,13 @@ class ChunkPlayer:
             env.close()
 
 
-def load_shipped(archive: bytes, sha256: str) -> LoadedCheckpoint:
+def load_shipped(archive: bytes, sha256: str, *, threads: int = 1):
     """A checkpoint shipped as archive bytes (Work.archive): written to a private
-    temporary file and loaded with the full checks, refused unless its sha256 is `sha256`."""
+    temporary file and loaded by its kind with the full checks, refused unless its sha256 is
+    `sha256`; THREADS sizes an ONNX model's sessions."""
     with tempfile.TemporaryDirectory(prefix="cw-shipped-") as tmp:
         path = Path(tmp) / "checkpoint.tar"
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
         with os.fdopen(fd, "wb") as f:
             f.write(archive)
-        return load_checkpoint(path, expected_sha256=sha256)
+        return load_world_model(path, threads=threads, expected_sha256=sha256)

@@ -48,7 +48,7 @@ class ChunkActor:
             raise RuntimeError(f"this worker node has benchmark {ours}, the server {benchmark_version}: "
                                "install the same version on every node")
         torch.set_num_threads(spec.threads)
-        self.player = ChunkPlayer(load_shipped(archive, sha256), spec)
+        self.player = ChunkPlayer(load_shipped(archive, sha256, threads=spec.threads), spec)
 
     def play(self, unit: int) -> tuple[list[dict], int, float]:
         """The unit's records, this process's pid and the seconds it took."""
