@@ -2,7 +2,9 @@
 
 sim -> tasks -> data -> model -> planning -> eval -> service; `cli` sits on top. The
 shared helpers (paths, provenance) may be used by every stage, `env` (the Gymnasium face
-of a task) by every stage from data on, `viz` by the command line only.
+of a task) by every stage from data on. `leaderboard` (reports from scored entries) sits
+between eval and service, and `viz` (pictures of observations, importing no stage) just
+below it, for the leaderboard's videos and the command line.
 """
 from __future__ import annotations
 
@@ -11,7 +13,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 STAGES = ["sim", "tasks", "data", "model", "planning", "eval", "service", "cli"]
-RANK = {**{stage: i for i, stage in enumerate(STAGES)}, "paths": -1, "provenance": -1, "env": 1.5, "viz": 6.5}
+RANK = {**{stage: i for i, stage in enumerate(STAGES)}, "paths": -1, "provenance": -1, "env": 1.5, "viz": 5.4,
+        "leaderboard": 5.5}
 
 
 def imported_modules(path: Path) -> set[str]:

@@ -5,7 +5,7 @@ import sys
 
 from cw_client import __version__
 from cw_client.commands import Command, build_parser, run
-from cw_server.cli import collect, demo, evaluate, keys, pairs, render, rollout, serve, tasks
+from cw_server.cli import collect, demo, evaluate, keys, leaderboard, pairs, render, rollout, serve, tasks
 from cw_server.paths import MissingAssetError
 
 COMMANDS = {
@@ -21,6 +21,10 @@ COMMANDS = {
                             rollout.add_arguments, rollout.run),
     "collect": Command("record expert demonstrations into a resumable zarr dataset",
                        collect.add_arguments, collect.run),
+    "leaderboard": Command("write the leaderboard's tables, plots, videos and HTML site from finished jobs",
+                           leaderboard.add_arguments, leaderboard.run),
+    "video": Command("re-render one episode of a finished job as a video", leaderboard.add_video_arguments,
+                     leaderboard.run_video),
 }
 
 

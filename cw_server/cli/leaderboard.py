@@ -1,0 +1,63 @@
+"""`cw-server leaderboard` and `cw-server video`: reports from a server's finished jobs."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+DEFAULT_STATE_DIR = Path("cw_state")  # `cw-server serve`'s default
+
+
+def _state_dir(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--state-dir", type=Path, default=DEFAULT_STATE_DIR,
+                        help=f"the server's state folder (default: {DEFAULT_STATE_DIR})")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    _state_dir(parser)
+    parser.add_argument("--out", type=Path, required=True, help="folder for the tables, plots, videos and site")
+    parser.add_argument("--videos", type=int, default=2, help="rollout videos per entry (default: 2)")
+    parser.add_argument("--published-only", action="store_true", help="only jobs published for everyone")
+
+
+def run(args: argparse.Namespace) -> int:
+    from cw_server.leaderboard.job_folders import load_state_dir
+    from cw_server.leaderboard.report import ReportOptions, write_report
+
+    if args.videos < 0:
+        print("cw-server leaderboard: --videos must be >= 0", file=sys.stderr)
+        return 2
+    loaded = load_state_dir(args.state_dir, published_only=args.published_only)
+    for reason in loaded.skipped:
+        print(f"skipped {reason}", file=sys.stderr)
+    index = write_report(loaded.entries, args.out, ReportOptions(videos_per_entry=args.videos),
+                         on_progress=lambda message: print(message, file=sys.stderr, flush=True))
+    print(f"{len(loaded.entries)} entries from {args.state_dir}: open {index}")
+    return 0
+
+
+def add_video_arguments(parser: argparse.ArgumentParser) -> None:
+    _state_dir(parser)
+    parser.add_argument("--job", required=True, help="a finished job's id")
+    parser.add_argument("--episode", type=int, required=True, help="the episode's index in the job's records")
+    parser.add_argument("--out", type=Path, required=True, help="the video file (.mp4; .gif without ffmpeg)")
+
+
+def run_video(args: argparse.Namespace) -> int:
+    from cw_server.leaderboard.job_folders import JobFolderError, job_entry
+    from cw_server.leaderboard.video import VideoError, episode_video
+
+    try:
+        entry = job_entry(args.state_dir, args.job)
+        if not 0 <= args.episode < len(entry.episodes):
+            raise VideoError(f"job {args.job} has episodes 0 to {len(entry.episodes) - 1}, not {args.episode}")
+        record = entry.episodes[args.episode]
+        video = episode_video(record, args.out, benchmark_version=entry.benchmark_version,
+                              gif=True if args.out.suffix == ".gif" else None)
+    except (JobFolderError, VideoError) as error:
+        print(f"cw-server video: {error}", file=sys.stderr)
+        return 2
+    outcome = "solved" if record["success"] else "not solved"
+    print(f"wrote {video.path}: {video.frames} frames, {entry.task} pair {record['pair']} at offset "
+          f"{record['offset']} ({outcome} in {record['steps']} steps)")
+    return 0

@@ -1,0 +1,152 @@
+"""One leaderboard entry: a submission scored on one task, as plain typed numbers.
+
+Reports read entries, never a store: whatever holds the results (job folders today, a
+database later) builds `Entry` records with `Entry.from_summary`, from the metrics summary
+that `cw_client.metrics.summarise_episodes` made. Success counts per offset are counted
+from the episode records, so confidence intervals use the real number of episodes.
+
+An entry's *column* is what the paper's tables put in a column: its modality combination
+(visual modality plus tactile kind, e.g. "PointCloud+FF"); an entry without modalities (a
+baseline that sees no observation) is a column of its own, named after the submission.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from cw_client.modalities import (
+    FINGERS,
+    FRONT,
+    POINTCLOUD,
+    WRIST,
+    tactile_depth_key,
+    tactile_force_field_key,
+    tactile_rgb_key,
+)
+
+DEFAULT_SPLIT = "dev"  # summaries written before splits existed were all scored on the shipped pairs
+
+VISUAL_LABELS = {WRIST: "Wrist", FRONT: "Front", POINTCLOUD: "PointCloud"}
+TACTILE_LABELS = {"depth": "+Depth", "rgb": "+RGB", "force_field": "+FF"}
+ONLY = "Only"
+_TACTILE_KEYS = {kind: make for kind, make in (("depth", tactile_depth_key), ("rgb", tactile_rgb_key),
+                                               ("force_field", tactile_force_field_key))}
+
+
+@dataclass(frozen=True)
+class OffsetResult:
+    """One goal offset of an entry: episodes played (pairs x seeds), how many succeeded, and
+    the summary's metrics cell for the offset (means and stds over seeds)."""
+
+    offset: int
+    episodes: int
+    successes: int
+    metrics: dict[str, Any]
+
+    @property
+    def success_rate(self) -> float:
+        return float(self.metrics["success_rate"]["mean"])
+
+
+@dataclass(frozen=True)
+class Column:
+    """A table column: its label and where it sorts (the paper's 12 combinations first, in
+    the paper's order, then other combinations, then named baselines)."""
+
+    label: str
+    order: tuple[int, int, int, str]
+    visual: str | None = None  # the visual modality, None for a named column
+    tactile: str | None = None  # "depth" | "rgb" | "force_field", None for vision only or a named column
+
+
+@dataclass(frozen=True)
+class Entry:
+    """A submission scored on one task: what was played and what it scored."""
+
+    id: str  # unique among entries (a job id)
+    submission: str  # the name it was submitted under
+    kind: str  # checkpoint | action_stream | baseline
+    modalities: tuple[str, ...]
+    task: str
+    split: str
+    benchmark_version: str
+    offsets: tuple[int, ...]
+    pairs: dict[int, tuple[int, ...]]  # offset -> the pairs played (wire indices)
+    per_offset: dict[int, OffsetResult]
+    success_rate: float  # averaged over offsets with equal weight (the paper's headline)
+    seeds: tuple[int, ...]
+    provenance: dict[str, Any] = field(default_factory=dict)
+    episodes: tuple[dict, ...] = ()
+    finished: str | None = None
+
+    @property
+    def pairs_per_offset(self) -> int:
+        """Pairs played at each offset (the smallest, should the offsets differ)."""
+        return min(len(p) for p in self.pairs.values())
+
+    @property
+    def slice_key(self) -> tuple:
+        """What must be equal for two entries' numbers to be compared (task aside)."""
+        return (self.split, self.benchmark_version, self.offsets,
+                tuple((o, self.pairs[o]) for o in self.offsets))
+
+    @property
+    def column(self) -> Column:
+        return column_of(self.modalities, self.submission)
+
+    @classmethod
+    def from_summary(cls, summary: dict, *, entry_id: str, modalities: Sequence[str], kind: str | None = None,
+                     provenance: dict | None = None, finished: str | None = None,
+                     episodes: Sequence[dict] | None = None) -> Entry:
+        """An entry from a metrics summary (docs/protocol.md, section 6). `episodes` default
+        to the summary's own; `provenance` is added to the summary's (job id, owner, ...)."""
+        records = tuple(summary["episodes"] if episodes is None else episodes)
+        benchmark = summary["benchmark"]
+        offsets = tuple(int(o) for o in benchmark["offsets"])
+        per_offset = {}
+        for offset in offsets:
+            played = [r for r in records if int(r["offset"]) == offset]
+            if not played:
+                raise ValueError(f"entry {entry_id}: no episode records at offset {offset}")
+            per_offset[offset] = OffsetResult(offset, len(played), sum(bool(r["success"]) for r in played),
+                                              summary["per_offset"][str(offset)])
+        pairs = {int(o): tuple(int(i) for i in v) for o, v in benchmark["pairs"].items()}
+        return cls(
+            id=entry_id, submission=str(summary["submission"]["name"]),
+            kind=kind or str(summary["submission"]["kind"]), modalities=tuple(modalities), task=benchmark["task"],
+            split=str(benchmark.get("split", DEFAULT_SPLIT)), benchmark_version=str(benchmark["version"]),
+            offsets=offsets, pairs=pairs, per_offset=per_offset,
+            success_rate=float(summary["overall"]["success_rate"]["mean"]),
+            seeds=tuple(int(s) for s in summary["seeds"]),
+            provenance={"submission": summary["submission"], "planner": summary.get("planner"),
+                        **summary.get("provenance", {}), **(provenance or {})},
+            episodes=records, finished=finished)
+
+
+def _tactile_of(key: str) -> tuple[str, str] | None:
+    """(tactile kind, finger) of a tactile observation key, None for any other key."""
+    for kind, make in _TACTILE_KEYS.items():
+        for finger in FINGERS:
+            if make(finger) == key:
+                return kind, finger
+    return None
+
+
+def column_of(modalities: Sequence[str], name: str) -> Column:
+    """The table column of an entry with these modalities (its name when it has none)."""
+    visual = [m for m in modalities if m in VISUAL_LABELS]
+    tactile = [t for t in (_tactile_of(m) for m in modalities) if t is not None]
+    if not visual:
+        return Column(name, (2, 0, 0, name))
+    kinds = sorted({kind for kind, _ in tactile})
+    fingers = sorted({finger for _, finger in tactile})
+    if len(visual) == 1 and len(kinds) <= 1 and fingers in ([], ["right"]):
+        kind = kinds[0] if kinds else None
+        label = VISUAL_LABELS[visual[0]] + (TACTILE_LABELS[kind] if kind else " " + ONLY)
+        order = (0, list(VISUAL_LABELS).index(visual[0]), list(TACTILE_LABELS).index(kind) + 1 if kind else 0, label)
+        return Column(label, order, visual[0], kind)
+    label = "+".join(VISUAL_LABELS[v] for v in visual) + "".join(TACTILE_LABELS[k] for k in kinds)
+    if fingers and fingers != ["right"]:
+        label += "(" + ",".join(f[0].upper() for f in fingers) + ")"
+    return Column(label, (1, 0, 0, label))

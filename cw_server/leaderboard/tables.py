@@ -1,0 +1,173 @@
+"""The paper's two result tables from a board, as Markdown, CSV, LaTeX and HTML.
+
+* main table (the paper's "main_results"): tasks grouped by category as rows, modality
+  combinations as columns, each cell the success rate averaged over the goal offsets,
+  the best modality combination of each row in bold, and the average over tasks;
+* long-horizon table ("long_horizon"): one row per goal offset, each cell the success at
+  that offset averaged over the tasks of its column.
+
+A table is built once (`Table`) and each format only renders it, so the four files can
+never disagree. Markdown, LaTeX and HTML print percentages with one decimal, as the paper
+does; CSV keeps full precision for further analysis. A missing cell reads "-".
+"""
+from __future__ import annotations
+
+import csv
+import html
+import io
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from cw_client.modalities import POINTCLOUD
+from cw_server.leaderboard.board import Board
+from cw_server.leaderboard.entries import ONLY, TACTILE_LABELS, VISUAL_LABELS, Column
+
+MISSING = "-"
+NAMED_GROUP = "Baselines and others"
+
+
+@dataclass(frozen=True)
+class Row:
+    labels: tuple[str, ...]
+    values: tuple[float | None, ...]  # success rates in [0, 1]
+    bold: frozenset[int] = frozenset()  # value positions printed in bold
+    rule_before: bool = False  # a rule above the row (a new category, the average)
+
+
+@dataclass(frozen=True)
+class Table:
+    caption: str
+    stub: tuple[str, ...]  # headers of the label columns
+    columns: tuple[Column, ...]
+    rows: tuple[Row, ...]
+    note: str
+
+    @property
+    def headers(self) -> list[str]:
+        return [*self.stub, *(c.label for c in self.columns)]
+
+
+def _group(column: Column) -> tuple[str, str]:
+    """(group header, sub-header) of a column for the two-line LaTeX header."""
+    if column.visual is not None and column.order[0] == 0:
+        view = "PointCloud" if column.visual == POINTCLOUD else f"{VISUAL_LABELS[column.visual]} View"
+        return view, TACTILE_LABELS[column.tactile] if column.tactile else ONLY
+    return NAMED_GROUP, column.label
+
+
+def _best(values: Sequence[float | None], columns: Sequence[Column]) -> frozenset[int]:
+    """Positions of the row's best modality combination (named baselines are not ranked)."""
+    ranked = [(v, i) for i, (v, c) in enumerate(zip(values, columns, strict=True))
+              if v is not None and c.visual is not None]
+    if not ranked:
+        return frozenset()
+    top = max(v for v, _ in ranked)
+    return frozenset(i for v, i in ranked if v == top)
+
+
+def _mean(values: list[float]) -> float | None:
+    return float(np.mean(values)) if values else None
+
+
+def _coverage_note(board: Board) -> str:
+    short = [f"{c.label} ({sum(board.cell(t, c) is not None for t in board.tasks)} of {len(board.tasks)})"
+             for c in board.columns if any(board.cell(t, c) is None for t in board.tasks)]
+    return f" Averages cover only the tasks scored: {', '.join(short)}." if short else ""
+
+
+def main_table(board: Board) -> Table:
+    rows: list[Row] = []
+    for category, tasks in board.categories():
+        for i, task in enumerate(tasks):
+            values = tuple(None if (e := board.cell(task, c)) is None else e.success_rate for c in board.columns)
+            rows.append(Row((category.capitalize() if i == 0 else "", task), values, _best(values, board.columns),
+                            rule_before=i == 0 and bool(rows)))
+    average = tuple(_mean([v for r in rows if (v := r.values[k]) is not None]) for k in range(len(board.columns)))
+    rows.append(Row(("Average", ""), average, _best(average, board.columns), rule_before=True))
+    return Table("Planning success rates (%) across modality combinations", ("Category", "Task"), board.columns,
+                 tuple(rows), f"Each entry is the success rate averaged over goal offsets "
+                 f"{', '.join(map(str, board.offsets))} ({board.slice.describe()}); bold: the best modality "
+                 f"combination of the row.{_coverage_note(board)}")
+
+
+def long_horizon_table(board: Board) -> Table:
+    rows: list[Row] = []
+    for offset in board.offsets:
+        values = tuple(_mean([e.per_offset[offset].success_rate for t in board.tasks
+                              if (e := board.cell(t, c)) is not None]) for c in board.columns)
+        rows.append(Row((str(offset),), values, _best(values, board.columns)))
+    return Table("Planning success (%) under increasing goal offsets", ("Offset steps",), board.columns, tuple(rows),
+                 f"Each entry is the success rate at one goal offset averaged over the tasks of its column "
+                 f"({board.slice.describe()}).{_coverage_note(board)}")
+
+
+def _percent(value: float | None) -> str:
+    return MISSING if value is None else f"{100 * value:.1f}"
+
+
+def to_markdown(table: Table) -> str:
+    lines = [f"**{table.caption}**", "", "| " + " | ".join(table.headers) + " |",
+             "|" + "---|" * len(table.stub) + "---:|" * len(table.columns)]
+    for row in table.rows:
+        cells = [f"**{_percent(v)}**" if i in row.bold else _percent(v) for i, v in enumerate(row.values)]
+        lines.append("| " + " | ".join([*row.labels, *cells]) + " |")
+    return "\n".join([*lines, "", table.note, ""])
+
+
+def to_csv(table: Table) -> str:
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow([*table.stub, *(f"{c.label} success %" for c in table.columns)])
+    for row in table.rows:
+        writer.writerow([*row.labels, *("" if v is None else repr(100 * v) for v in row.values)])
+    return out.getvalue()
+
+
+_TEX = {"&": r"\&", "%": r"\%", "_": r"\_", "#": r"\#", "$": r"\$", "{": r"\{", "}": r"\}",
+        "\\": r"\textbackslash{}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}"}
+
+
+def _tex(text: str) -> str:
+    return "".join(_TEX.get(char, char) for char in text)
+
+
+def to_latex(table: Table) -> str:
+    """A booktabs table with the paper's two-line header (view, then tactile addition)."""
+    groups: list[tuple[str, int]] = []
+    for column in table.columns:
+        name = _group(column)[0]
+        groups = groups[:-1] + [(name, groups[-1][1] + 1)] if groups and groups[-1][0] == name else [*groups, (name, 1)]
+    spec = "l" * len(table.stub) + "".join("|" + "r" * n for _, n in groups)
+    stub = len(table.stub)
+    head = " & ".join([""] * stub + [rf"\multicolumn{{{n}}}{{c}}{{{_tex(name)}}}" for name, n in groups])
+    rules, start = [], stub + 1
+    for _, n in groups:
+        rules.append(rf"\cmidrule(lr){{{start}-{start + n - 1}}}")
+        start += n
+    sub = " & ".join([_tex(s) for s in table.stub] + [_tex(_group(c)[1]) for c in table.columns])
+    lines = [r"\begin{table*}[t]", r"\centering", rf"\caption{{{_tex(table.caption)}}}", r"\scriptsize",
+             rf"\begin{{tabular}}{{{spec}}}", r"\toprule", head + r" \\", "".join(rules), sub + r" \\", r"\midrule"]
+    for row in table.rows:
+        if row.rule_before:
+            lines.append(r"\midrule")
+        cells = [rf"\textbf{{{_percent(v)}}}" if i in row.bold else _percent(v) for i, v in enumerate(row.values)]
+        lines.append(" & ".join([_tex(label) for label in row.labels] + cells) + r" \\")
+    lines += [r"\bottomrule", r"\end{tabular}", "", rf"\parbox{{0.9\linewidth}}{{\footnotesize {_tex(table.note)}}}",
+              r"\end{table*}", ""]
+    return "\n".join(lines)
+
+
+def to_html(table: Table) -> str:
+    """The table as an HTML fragment (escaped), for the report site."""
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in table.headers)
+    body = []
+    for row in table.rows:
+        labels = "".join(f'<th scope="row">{html.escape(label)}</th>' for label in row.labels)
+        cells = "".join(f"<td><strong>{_percent(v)}</strong></td>" if i in row.bold else f"<td>{_percent(v)}</td>"
+                        for i, v in enumerate(row.values))
+        opening = '<tr class="rule">' if row.rule_before else "<tr>"
+        body.append(f"{opening}{labels}{cells}</tr>")
+    return (f'<table class="board"><caption>{html.escape(table.caption)}</caption><thead><tr>{head}</tr></thead>'
+            f'<tbody>{"".join(body)}</tbody></table><p class="note">{html.escape(table.note)}</p>')

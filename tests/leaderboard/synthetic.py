@@ -1,0 +1,22 @@
+"""Leaderboard entries from made-up episode records, scored by the real metrics code."""
+from __future__ import annotations
+
+from cw_client.metrics import ERROR_FIELDS, summarise_episodes
+from cw_server.leaderboard.entries import Entry
+
+ERRORS = dict.fromkeys(ERROR_FIELDS, 0.05)
+
+
+def entry(entry_id: str, task: str, modalities: tuple[str, ...], solved: dict[int, int], *, pairs: int = 4,
+          name: str | None = None, kind: str = "checkpoint", split: str = "dev", version: str = "cw-bench-2-test",
+          finished: str = "2026-12-18T10:00:00+00:00") -> Entry:
+    """An entry that solved solved[offset] of `pairs` pairs at each offset (the first ones)."""
+    records = [{"task": task, "pair": p, "offset": offset, "budget": offset + offset // 4, "seed": 0,
+                "steps": 3 if p < count else offset, "success": p < count, "initial_errors": ERRORS,
+                "final_errors": ERRORS, "hard": p % 2 == 1, "sim_fault": None, "planning_cost": 1.0, "actions": []}
+               for offset, count in solved.items() for p in range(pairs)]
+    summary = summarise_episodes(records, submission={"kind": kind, "name": name or entry_id},
+                                 benchmark={"version": version, "task": task, "offsets": list(solved),
+                                            "pairs_per_offset": pairs, "split": split,
+                                            "pairs": {str(o): list(range(pairs)) for o in solved}})
+    return Entry.from_summary(summary, entry_id=entry_id, modalities=modalities, finished=finished)

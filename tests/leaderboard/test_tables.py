@@ -1,0 +1,95 @@
+"""The paper's tables from entries: the numbers are the metrics', and only comparable
+entries meet in a table."""
+from __future__ import annotations
+
+import csv
+import io
+
+import pytest
+
+from cw_client.modalities import POINTCLOUD, WRIST, tactile_depth_key, tactile_force_field_key
+from cw_server.leaderboard import tables
+from cw_server.leaderboard.board import board_of, slices
+from cw_server.leaderboard.entries import column_of
+from cw_server.leaderboard.plots import tactile_gains
+from tests.leaderboard.synthetic import entry
+
+FF, DEPTH = tactile_force_field_key("right"), tactile_depth_key("right")
+PC_FF, PC = (POINTCLOUD, FF), (POINTCLOUD,)
+
+
+@pytest.fixture
+def entries():
+    return [
+        entry("a", "insertion_usb", PC_FF, {12: 2, 24: 1}),  # 50 %, 25 % -> 37.5
+        entry("b", "insertion_usb", PC, {12: 0, 24: 1}),  # 0 %, 25 % -> 12.5
+        entry("c", "insertion_peg", PC_FF, {12: 4, 24: 3}),  # 100 %, 75 % -> 87.5
+        entry("c-worse", "insertion_peg", PC_FF, {12: 1, 24: 0}),  # same column and task: not the cell
+        entry("w", "screwing_nut", (WRIST, DEPTH), {12: 1, 24: 0}),  # 25 %, 0 % -> 12.5
+        entry("zero", "insertion_usb", (), {12: 0, 24: 0}, kind="baseline"),
+        entry("small", "insertion_usb", PC_FF, {12: 2, 24: 2}, pairs=2),  # another slice: 100 %
+        entry("test-split", "insertion_usb", PC_FF, {12: 1, 24: 1}, split="test"),
+    ]
+
+
+def test_entries_on_other_slices_are_kept_apart(entries):
+    found = slices(entries)
+    assert [sorted(e.id for e in s.entries) for s in found] == [
+        ["a", "b", "c", "c-worse", "w", "zero"], ["test-split"], ["small"]]
+    assert found[0].first.id == "c"  # ranked by success averaged over offsets
+
+
+def test_main_table_cells_are_the_entries_success_averaged_over_offsets(entries):
+    board = board_of(slices(entries)[0])
+    table = tables.main_table(board)
+    labels = [c.label for c in table.columns]
+    assert labels == ["Wrist+Depth", "PointCloud Only", "PointCloud+FF", "zero"]  # the paper's order, then baselines
+    rows = {row.labels[1]: row for row in table.rows}
+    assert list(rows) == ["insertion_usb", "insertion_peg", "screwing_nut", ""]  # by category, then the average
+    assert rows["insertion_usb"].labels[0] == "Insertion" and rows["insertion_peg"].labels[0] == ""
+    assert rows["insertion_usb"].values == pytest.approx((None, 0.125, 0.375, 0.0))
+    assert rows["insertion_peg"].values == pytest.approx((None, None, 0.875, None))  # the better of c and c-worse
+    assert rows["insertion_usb"].bold == {2}  # best modality combination; baselines are not ranked
+    average = table.rows[-1]
+    assert average.labels == ("Average", "") and average.values == pytest.approx((0.125, 0.125, 0.625, 0.0))
+    assert "PointCloud Only (1 of 3)" in table.note
+
+    markdown = tables.to_markdown(table)
+    assert "| Insertion | insertion_usb | - | 12.5 | **37.5** | 0.0 |" in markdown
+    assert "| Average |  | 12.5 | 12.5 | **62.5** | 0.0 |" in markdown
+    parsed = list(csv.reader(io.StringIO(tables.to_csv(table))))
+    assert parsed[0] == ["Category", "Task", "Wrist+Depth success %", "PointCloud Only success %",
+                         "PointCloud+FF success %", "zero success %"]
+    assert parsed[1][:2] == ["Insertion", "insertion_usb"] and parsed[1][2] == ""
+    assert [float(v) for v in parsed[1][3:]] == pytest.approx([12.5, 37.5, 0.0])
+    latex = tables.to_latex(table)
+    assert r"Insertion & insertion\_usb & - & 12.5 & \textbf{37.5} & 0.0 \\" in latex
+    assert r"\multicolumn{1}{c}{Wrist View}" in latex and r"\multicolumn{2}{c}{PointCloud}" in latex
+    assert latex.count(r"\midrule") == 3  # under the header, before screwing and before the average
+    fragment = tables.to_html(table)
+    assert "<td><strong>37.5</strong></td>" in fragment and "insertion_usb" in fragment
+
+
+def test_long_horizon_table_averages_each_offset_over_the_columns_tasks(entries):
+    table = tables.long_horizon_table(board_of(slices(entries)[0]))
+    assert [row.labels for row in table.rows] == [("12",), ("24",)]
+    assert table.rows[0].values == pytest.approx((0.25, 0.0, 0.75, 0.0))  # PC+FF: (50 + 100) / 2
+    assert table.rows[1].values == pytest.approx((0.0, 0.25, 0.5, 0.0))  # PC+FF: (25 + 75) / 2
+    assert "| 24 | 0.0 | 25.0 | **50.0** | 0.0 |" in tables.to_markdown(table)
+
+
+def test_tactile_gain_is_taken_against_the_matching_vision_only_entry(entries):
+    gains = tactile_gains(board_of(slices(entries)[0]))
+    # only usb has both PointCloud+FF and PointCloud Only; Wrist+Depth has no Wrist Only
+    assert [(g.tactile.label, g.vision.label, g.task) for g in gains] == [
+        ("PointCloud+FF", "PointCloud Only", "insertion_usb")]
+    assert gains[0].overall == pytest.approx(0.25)
+    assert gains[0].per_offset == pytest.approx({12: 0.5, 24: 0.0})
+
+
+def test_columns_name_the_modality_combination():
+    assert column_of((POINTCLOUD, FF), "x").label == "PointCloud+FF"
+    assert column_of((WRIST,), "x").label == "Wrist Only"
+    assert column_of((POINTCLOUD, FF, tactile_force_field_key("left")), "x").label == "PointCloud+FF(L,R)"
+    assert column_of((), "hold").label == "hold"
+    assert tables._tex("a_b & 50%") == r"a\_b \& 50\%"
