@@ -80,7 +80,7 @@ def write_report(entries: Sequence[Entry], out: Path, options: ReportOptions = R
                 video = episode_video(entry.episodes[k], out / path, cell=options.cell,
                                       benchmark_version=entry.benchmark_version, gif=options.gif)
                 made.append(EntryVideo(k, video.path.relative_to(out)))
-            except (VideoError, KeyError) as error:
+            except VideoError as error:
                 made.append(EntryVideo(k, None, str(error)))
         videos[entry.id] = made
         say(f"videos of {entry.id}: {len(made)}")

@@ -51,7 +51,10 @@ def record_pair(record: dict, directory: Path = BENCHMARK_DIR) -> Pair:
         task, offset, index = str(record["task"]), int(record["offset"]), int(record["pair"])
     except (KeyError, TypeError, ValueError) as error:
         raise VideoError(f"not an episode record: {error!r}") from None
-    pairs = load_pairs(task, directory).with_offset(offset)
+    try:
+        pairs = load_pairs(task, directory).with_offset(offset)
+    except KeyError as error:
+        raise VideoError(str(error.args[0])) from None
     if not 0 <= index < len(pairs):
         raise VideoError(f"{task} has no pair {index} at offset {offset} (it has {len(pairs)})")
     return pairs[index]
