@@ -1,0 +1,132 @@
+"""The whole report from a real server's finished jobs: loader, tables, plots, videos, the
+site in a headless browser, and `cw-server video`."""
+from __future__ import annotations
+
+import csv
+import re
+
+import imageio_ffmpeg
+import pytest
+from PIL import Image
+
+from cw_client.client import Client
+from cw_client.jobs import submit_checkpoint, wait
+from cw_client.modalities import POINTCLOUD, tactile_force_field_key
+from cw_server.cli.main import main
+from cw_server.leaderboard.job_folders import load_state_dir
+from cw_server.paths import ASSETS_DIR
+from tests.leaderboard import browser
+
+REFERENCE = ASSETS_DIR / "reference" / "insertion_usb_pointcloud_ff"
+TASK = "insertion_usb"
+
+
+@pytest.fixture(scope="module")
+def jobs(live_server):
+    """Two finished jobs of the reference checkpoint on offset 12: one pair, and two pairs
+    (another slice)."""
+    with Client(live_server.address) as client:
+        one = submit_checkpoint(client, REFERENCE, TASK, pairs_per_offset=1, offsets=[12], name="ref-1")
+        two = submit_checkpoint(client, REFERENCE, TASK, pairs_per_offset=2, offsets=[12], name="ref-2")
+        summaries = {job: wait(client, job, poll_s=0.2, timeout_s=300) for job in (one, two)}
+    return live_server.state_dir, summaries
+
+
+@pytest.fixture(scope="module")
+def report(jobs, tmp_path_factory):
+    state_dir, _ = jobs
+    out = tmp_path_factory.mktemp("report") / "site"
+    assert main(["leaderboard", "--state-dir", str(state_dir), "--out", str(out), "--videos", "1"]) == 0
+    return out
+
+
+def test_entries_are_loaded_from_the_job_folders(jobs):
+    state_dir, summaries = jobs
+    loaded = load_state_dir(state_dir)
+    assert loaded.skipped == []
+    entries = {e.id: e for e in loaded.entries}
+    assert set(entries) == set(summaries)
+    for job, summary in summaries.items():
+        entry = entries[job]
+        assert entry.modalities == (POINTCLOUD, tactile_force_field_key("right"))  # from the checkpoint's config
+        assert entry.split == "dev" and entry.benchmark_version == summary["benchmark"]["version"]
+        assert entry.success_rate == summary["overall"]["success_rate"]["mean"]
+        assert entry.per_offset[12].successes == sum(r["success"] for r in summary["episodes"])
+        assert entry.per_offset[12].episodes == len(summary["episodes"]) == entry.pairs_per_offset
+        assert entry.provenance["job"] == job and entry.provenance["checkpoint_sha256"] is not None
+
+
+def test_report_files_hold_the_jobs_numbers(jobs, report):
+    _, summaries = jobs
+    main_slice = next(s for s in summaries.values() if s["benchmark"]["pairs_per_offset"] == 2)
+    rows = list(csv.reader((report / "tables" / "main_table.csv").open()))
+    assert rows[0] == ["Category", "Task", "PointCloud+FF success %"]
+    assert rows[1][:2] == ["Insertion", TASK]
+    assert float(rows[1][2]) == pytest.approx(100 * main_slice["overall"]["success_rate"]["mean"])
+    assert f"{100 * main_slice['overall']['success_rate']['mean']:.1f}" in (report / "tables" / "main_table.md").read_text()
+    assert (report / "tables" / "long_horizon.tex").read_text().startswith(r"\begin{table*}")
+    for name in ("categories.png", f"success_{TASK}.png"):
+        with Image.open(report / "plots" / name) as image:
+            assert image.format == "PNG" and image.width > 300
+    assert not (report / "plots" / "tactile_gain.png").exists()  # no vision-only entry to compare with
+    videos = sorted((report / "videos").glob("*.mp4"))
+    assert len(videos) == 2  # one per entry
+    html = (report / "index.html").read_text()
+    hrefs = re.findall(r'(?:href|src)="([^"]+)"', html)
+    assert hrefs and not [h for h in hrefs if h.startswith(("/", "http:", "https:", "file:"))]  # all relative
+
+
+@pytest.mark.skipif(browser.chromium() is None, reason=browser.MISSING)
+def test_the_site_shows_its_tables_plots_and_videos_in_a_browser(jobs, report):
+    _, summaries = jobs
+    pages = ["site/index.html"] + [f"site/entries/{job}.html" for job in summaries]
+    found, statuses = browser.probe(report.parent, pages)
+    index, *entry_pages = found
+    assert index["title"] == "ContactWorld leaderboard"
+    assert index["tables"] >= 4  # main, long horizon, ranked entries, the other slice's entries
+    assert "Entries on other slices" in index["text"] and "ref-1" in index["text"]
+    assert index["images"] and all(i["width"] > 0 for i in index["images"]), index["images"]
+    for page in entry_pages:
+        assert page["tables"] == 3 and "Provenance" in page["text"]  # facts, metrics, provenance
+        assert len(page["videos"]) == 1
+        video = page["videos"][0]
+        assert video["error"] is None and video["width"] > 0 and video["duration"] > 0, video
+    links = [link for page in found for link in page["links"]]
+    assert links and all(link["status"] == 200 for link in links), links
+    failed = [(path, code) for path, code in statuses if code >= 400 and path != "/favicon.ico"]
+    assert not failed
+
+
+@pytest.mark.skipif(browser.chromium() is None, reason=browser.MISSING)
+def test_a_screenshot_of_the_index_is_not_blank(report, tmp_path):
+    shot = tmp_path / "index.png"
+    browser.screenshot(report.parent, "site/index.html", shot, size=(1000, 800))
+    with Image.open(shot) as image:
+        assert image.size == (1000, 800)
+        assert len(image.convert("L").getcolors(1 << 16)) > 20  # text, tables and plots, not one flat colour
+
+
+def test_video_command_renders_one_episode_of_a_job(jobs, tmp_path, capsys):
+    state_dir, summaries = jobs
+    job, summary = next(iter(summaries.items()))
+    out = tmp_path / "episode.mp4"
+    assert main(["video", "--state-dir", str(state_dir), "--job", job, "--episode", "0", "--out", str(out)]) == 0
+    frames = imageio_ffmpeg.read_frames(str(out))
+    next(frames)
+    assert sum(1 for _ in frames) == summary["episodes"][0]["steps"] + 1
+    assert f"wrote {out}" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("arguments, message", [
+    (["--job", "j-nope", "--episode", "0"], "no job 'j-nope'"),
+    (["--job", "../jobs", "--episode", "0"], "no job"),
+    (["--episode", "99"], "has episodes 0 to 0"),
+])
+def test_video_command_refuses_what_does_not_exist(jobs, tmp_path, capsys, arguments, message):
+    state_dir, summaries = jobs
+    one_pair = next(job for job, s in summaries.items() if s["benchmark"]["pairs_per_offset"] == 1)
+    if "--job" not in arguments:
+        arguments = ["--job", one_pair, *arguments]
+    assert main(["video", "--state-dir", str(state_dir), *arguments, "--out", str(tmp_path / "x.mp4")]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "x.mp4").exists()
