@@ -77,8 +77,10 @@ def serve(root: Path):
 
 
 def run_chromium(*arguments: str, timeout_s: float = 120) -> subprocess.CompletedProcess:
+    executable = chromium()
+    assert executable is not None, MISSING
     with tempfile.TemporaryDirectory() as profile:
-        command = [chromium(), *FLAGS, f"--user-data-dir={profile}", *arguments]
+        command = [executable, *FLAGS, f"--user-data-dir={profile}", *arguments]
         return subprocess.run(command, capture_output=True, text=True, timeout=timeout_s)
 
 

@@ -11,7 +11,7 @@ def entry(entry_id: str, task: str, modalities: tuple[str, ...], solved: dict[in
           name: str | None = None, kind: str = "checkpoint", split: str = "dev", version: str = "cw-bench-2-test",
           finished: str = "2026-12-18T10:00:00+00:00") -> Entry:
     """An entry that solved solved[offset] of `pairs` pairs at each offset (the first ones)."""
-    records = [{"task": task, "pair": p, "offset": offset, "budget": offset + offset // 4, "seed": 0,
+    records: list[dict] = [{"task": task, "pair": p, "offset": offset, "budget": offset + offset // 4, "seed": 0,
                 "steps": 3 if p < count else offset, "success": p < count, "initial_errors": ERRORS,
                 "final_errors": ERRORS, "hard": p % 2 == 1, "sim_fault": None, "planning_cost": 1.0, "actions": []}
                for offset, count in solved.items() for p in range(pairs)]

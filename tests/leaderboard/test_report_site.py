@@ -63,7 +63,8 @@ def test_report_files_hold_the_jobs_numbers(jobs, report):
     assert rows[0] == ["Category", "Task", "PointCloud+FF success %"]
     assert rows[1][:2] == ["Insertion", TASK]
     assert float(rows[1][2]) == pytest.approx(100 * main_slice["overall"]["success_rate"]["mean"])
-    assert f"{100 * main_slice['overall']['success_rate']['mean']:.1f}" in (report / "tables" / "main_table.md").read_text()
+    markdown = (report / "tables" / "main_table.md").read_text()
+    assert f"| Insertion | {TASK} | **{100 * main_slice['overall']['success_rate']['mean']:.1f}** |" in markdown
     assert (report / "tables" / "long_horizon.tex").read_text().startswith(r"\begin{table*}")
     for name in ("categories.png", f"success_{TASK}.png"):
         with Image.open(report / "plots" / name) as image:
@@ -103,7 +104,8 @@ def test_a_screenshot_of_the_index_is_not_blank(report, tmp_path):
     browser.screenshot(report.parent, "site/index.html", shot, size=(1000, 800))
     with Image.open(shot) as image:
         assert image.size == (1000, 800)
-        assert len(image.convert("L").getcolors(1 << 16)) > 20  # text, tables and plots, not one flat colour
+        colours = image.convert("L").getcolors(1 << 16)
+        assert colours is not None and len(colours) > 20  # text, tables and plots, not one flat colour
 
 
 def test_video_command_renders_one_episode_of_a_job(jobs, tmp_path, capsys):

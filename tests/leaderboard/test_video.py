@@ -4,7 +4,7 @@ from __future__ import annotations
 import imageio_ffmpeg
 import numpy as np
 import pytest
-from PIL import Image
+from PIL import Image, ImageSequence
 
 from cw_server.data.pairs import goal_observation, load_pairs
 from cw_server.env import make_env
@@ -77,7 +77,7 @@ def test_gif_fallback_has_the_same_frames(tmp_path, frames, fresh_first_frame):
     path = write_video([f.image for f in frames], tmp_path / "episode.mp4", gif=True)
     assert path == tmp_path / "episode.gif"
     with Image.open(path) as gif:
-        assert gif.n_frames == OFFSET + 1
+        assert sum(1 for _ in ImageSequence.Iterator(gif)) == OFFSET + 1
         gif.seek(0)
         first = np.asarray(gif.convert("RGB"))
     assert np.abs(first.astype(int) - fresh_first_frame.astype(int)).mean() < 3.0  # 256-colour palette
