@@ -22,7 +22,7 @@ from cw_server.leaderboard.video import GIF
 from cw_server.provenance import now
 
 ENTRIES_DIR = "entries"
-STYLE = """body { font-family: sans-serif; margin: 1.5em auto; max-width: 1400px; color: #222; }
+STYLE = """body { font-family: sans-serif; margin: 1.5em auto; padding: 0 1em; max-width: 1400px; color: #222; }
 table { border-collapse: collapse; margin: 0.6em 0; font-size: 0.85em; }
 th, td { border-bottom: 1px solid #ddd; padding: 0.25em 0.55em; text-align: right; }
 th[scope=row], th { text-align: left; background: #f6f6f6; }
@@ -33,6 +33,7 @@ p.note { font-size: 0.8em; color: #555; max-width: 70em; }
 figure { display: inline-block; margin: 0.5em; vertical-align: top; }
 figure video, figure img { max-width: 640px; border: 1px solid #ccc; }
 code { background: #f2f2f2; padding: 0 0.2em; }
+table.facts td { text-align: left; }
 """
 
 
@@ -74,6 +75,11 @@ def _rows(headers: Sequence[str], rows: Sequence[Sequence[str]], caption: str = 
     body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in row) + "</tr>" for row in rows)
     title = f"<caption>{html.escape(caption)}</caption>" if caption else ""
     return f"<table>{title}<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def _facts(facts: Sequence[tuple[str, str]]) -> str:
+    rows = "".join(f'<tr><th scope="row">{html.escape(k)}</th><td>{html.escape(v)}</td></tr>' for k, v in facts)
+    return f'<table class="facts"><tbody>{rows}</tbody></table>'
 
 
 def _percent(value: float | None) -> str:
@@ -146,9 +152,8 @@ def _metrics_table(entry: Entry) -> str:
 
 
 def _provenance(entry: Entry) -> str:
-    rows = [[html.escape(key), html.escape(value if isinstance(value, str) else json.dumps(value, sort_keys=True))]
-            for key, value in entry.provenance.items()]
-    return _rows(["what", "value"], rows, "Provenance")
+    return _facts([(key, value if isinstance(value, str) else json.dumps(value, sort_keys=True))
+                   for key, value in entry.provenance.items()])
 
 
 def _video(entry: Entry, video: EntryVideo) -> str:
@@ -175,7 +180,7 @@ def entry_page(entry: Entry, videos: Sequence[EntryVideo]) -> str:
              ("success (averaged over offsets)", f"{_percent(entry.success_rate)} %")]
     body = [f'<p><a href="../index.html">Leaderboard</a></p><h1>{html.escape(entry.submission)} on '
             f"{html.escape(entry.task)}</h1>",
-            _rows(["", ""], [[html.escape(k), html.escape(v)] for k, v in facts]), "<h2>Metrics</h2>",
+            _facts(facts), "<h2>Metrics</h2>",
             _metrics_table(entry), "<h2>Rollout videos</h2>",
             "<p>Re-rendered by restoring each pair's initial state and replaying the episode's actions: front and "
             "wrist cameras, the right finger's tactile image and force field (top), the same at the goal "

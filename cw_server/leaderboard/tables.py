@@ -160,7 +160,7 @@ def to_latex(table: Table) -> str:
 
 
 def to_html(table: Table) -> str:
-    """The table as an HTML fragment (escaped), for the report site."""
+    """The table as an HTML fragment (escaped) under a heading of the caller's, for the report site."""
     head = "".join(f"<th>{html.escape(h)}</th>" for h in table.headers)
     body = []
     for row in table.rows:
@@ -169,5 +169,5 @@ def to_html(table: Table) -> str:
                         for i, v in enumerate(row.values))
         opening = '<tr class="rule">' if row.rule_before else "<tr>"
         body.append(f"{opening}{labels}{cells}</tr>")
-    return (f'<table class="board"><caption>{html.escape(table.caption)}</caption><thead><tr>{head}</tr></thead>'
-            f'<tbody>{"".join(body)}</tbody></table><p class="note">{html.escape(table.note)}</p>')
+    return (f'<table class="board"><thead><tr>{head}</tr></thead><tbody>{"".join(body)}</tbody></table>'
+            f'<p class="note">{html.escape(table.note)}</p>')
