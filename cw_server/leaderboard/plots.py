@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from cw_server.leaderboard.board import Board
@@ -33,6 +34,7 @@ def _colour(board: Board, column: Column):
 
 
 def _save(figure: Figure, path: Path) -> Path:
+    FigureCanvasAgg(figure)  # render with Agg whatever backend pyplot would pick: no display needed
     path.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(path, dpi=DPI, bbox_inches="tight")
     return path

@@ -8,7 +8,9 @@ DIR/index.html, DIR/entries/<entry>.html, DIR/style.css: the site (site.py)
 
 Videos show each entry's first solved and first unsolved episode (then the next ones in
 order), the most telling pair of rollouts; a record that cannot be replayed (scored on
-another benchmark version) gets a note on its page instead.
+another benchmark version) gets a note on its page instead. Rendering is the slow part
+(a few seconds per video), so a video already in DIR from an earlier run is kept: an
+entry's episodes never change, and a video file is only ever written whole.
 """
 from __future__ import annotations
 
@@ -17,10 +19,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from cw_server.leaderboard import plots, tables
-from cw_server.leaderboard.board import board_of, slices
+from cw_server.leaderboard.board import Board, board_of, slices
 from cw_server.leaderboard.entries import Entry
 from cw_server.leaderboard.site import EntryVideo, SiteContent, page_name, write_site
-from cw_server.leaderboard.video import DEFAULT_CELL, VideoError, episode_video
+from cw_server.leaderboard.video import DEFAULT_CELL, GIF, VideoError, episode_video
 
 TABLE_FORMATS = {"Markdown": ("md", tables.to_markdown), "CSV": ("csv", tables.to_csv),
                  "LaTeX": ("tex", tables.to_latex)}
@@ -42,6 +44,42 @@ def video_episodes(entry: Entry, count: int) -> list[int]:
     return (first + rest)[:count]
 
 
+def _write_tables(board: Board, out: Path) -> list[tuple[str, str, dict[str, Path]]]:
+    parts = []
+    for name, table in (("main_table", tables.main_table(board)), ("long_horizon", tables.long_horizon_table(board))):
+        files = {}
+        for kind, (suffix, render) in TABLE_FORMATS.items():
+            files[kind] = Path("tables") / f"{name}.{suffix}"
+            (out / files[kind]).parent.mkdir(parents=True, exist_ok=True)
+            (out / files[kind]).write_text(render(table))
+        parts.append((table.caption, tables.to_html(table), files))
+    return parts
+
+
+def _write_plots(board: Board, out: Path) -> list[Path]:
+    made = [plots.category_bars(board, out / "plots" / "categories.png"),
+            plots.tactile_gain_plot(board, out / "plots" / "tactile_gain.png")]
+    made += [plots.success_curve(board, task, out / "plots" / f"success_{task}.png") for task in board.tasks]
+    return [path.relative_to(out) for path in made if path is not None]
+
+
+def _write_videos(entry: Entry, out: Path, options: ReportOptions) -> list[EntryVideo]:
+    made = []
+    for k in video_episodes(entry, options.videos_per_entry):
+        path = Path("videos") / f"{page_name(entry).removesuffix('.html')}-{k}.mp4"
+        done = [p for p in (path, path.with_suffix(GIF)) if (out / p).exists()]
+        if done:  # made by an earlier run: an entry's episodes never change
+            made.append(EntryVideo(k, done[0]))
+            continue
+        try:
+            video = episode_video(entry.episodes[k], out / path, cell=options.cell,
+                                  benchmark_version=entry.benchmark_version, gif=options.gif)
+            made.append(EntryVideo(k, video.path.relative_to(out)))
+        except VideoError as error:
+            made.append(EntryVideo(k, None, str(error)))
+    return made
+
+
 def write_report(entries: Sequence[Entry], out: Path, options: ReportOptions = ReportOptions(),
                  on_progress: Callable[[str], None] | None = None) -> Path:
     """Tables, plots, videos and the site for `entries`; returns DIR/index.html."""
@@ -50,38 +88,14 @@ def write_report(entries: Sequence[Entry], out: Path, options: ReportOptions = R
     out.mkdir(parents=True, exist_ok=True)
     found = slices(entries)
     board = board_of(found[0]) if found else None
-    table_parts, plot_paths = [], []
+    table_parts: list[tuple[str, str, dict[str, Path]]] = []
+    plot_paths: list[Path] = []
     if board is not None:
-        built = (("main_table", tables.main_table(board)), ("long_horizon", tables.long_horizon_table(board)))
-        for name, table in built:
-            files = {}
-            for kind, (suffix, render) in TABLE_FORMATS.items():
-                path = Path("tables") / f"{name}.{suffix}"
-                (out / path).parent.mkdir(parents=True, exist_ok=True)
-                (out / path).write_text(render(table))
-                files[kind] = path
-            table_parts.append((table.caption, tables.to_html(table), files))
-        say(f"tables: {len(board.tasks)} tasks x {len(board.columns)} columns")
-        relative = [Path("plots") / "categories.png"]
-        plots.category_bars(board, out / relative[0])
-        if plots.tactile_gain_plot(board, out / "plots" / "tactile_gain.png") is not None:
-            relative.append(Path("plots") / "tactile_gain.png")
-        for task in board.tasks:
-            relative.append(Path("plots") / f"success_{task}.png")
-            plots.success_curve(board, task, out / relative[-1])
-        plot_paths = relative
-        say(f"plots: {len(plot_paths)}")
-    videos: dict[str, list[EntryVideo]] = {}
+        table_parts = _write_tables(board, out)
+        plot_paths = _write_plots(board, out)
+        say(f"tables of {len(board.tasks)} tasks x {len(board.columns)} columns, {len(plot_paths)} plots")
+    videos = {}
     for entry in [e for s in found for e in s.entries]:
-        made = []
-        for k in video_episodes(entry, options.videos_per_entry):
-            path = Path("videos") / f"{page_name(entry).removesuffix('.html')}-{k}.mp4"
-            try:
-                video = episode_video(entry.episodes[k], out / path, cell=options.cell,
-                                      benchmark_version=entry.benchmark_version, gif=options.gif)
-                made.append(EntryVideo(k, video.path.relative_to(out)))
-            except VideoError as error:
-                made.append(EntryVideo(k, None, str(error)))
-        videos[entry.id] = made
-        say(f"videos of {entry.id}: {len(made)}")
+        videos[entry.id] = _write_videos(entry, out, options)
+        say(f"videos of {entry.id}: {len(videos[entry.id])}")
     return write_site(out, SiteContent(board, found[1:], table_parts, plot_paths, videos))

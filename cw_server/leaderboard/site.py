@@ -183,8 +183,8 @@ def entry_page(entry: Entry, videos: Sequence[EntryVideo]) -> str:
             _facts(facts), "<h2>Metrics</h2>",
             _metrics_table(entry), "<h2>Rollout videos</h2>",
             "<p>Re-rendered by restoring each pair's initial state and replaying the episode's actions: front and "
-            "wrist cameras, the right finger's tactile image and force field (top), the same at the goal "
-            "(bottom).</p>"]
+            "wrist cameras, the right finger's tactile image, tactile depth and force field (top), the same "
+            "at the goal (bottom).</p>"]
     body += [_video(entry, v) for v in videos] or ["<p>No videos.</p>"]
     body += ["<h2>Provenance</h2>", _provenance(entry)]
     return _page(f"{entry.submission} on {entry.task}", "".join(body), "../")

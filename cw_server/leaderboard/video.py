@@ -4,8 +4,8 @@ An episode record carries its pair (task, offset, wire index) and every action p
 every scored episode starts from a restore of its pair's initial state, so restoring that
 state and replaying the actions reproduces the episode exactly, whatever modalities the
 submission saw (observations do not touch the physics). Each frame shows the front and
-wrist cameras, the right finger's tactile image and its force field, above the same four
-views of the goal, using the fixed scales of `cw_server.viz.figures`.
+wrist cameras and the right finger's tactile image, tactile depth and force field, above
+the same five views of the goal, on the fixed scales of `cw_server.viz.figures`.
 
 Videos are H.264 mp4 in yuv420p (what browsers play) through imageio-ffmpeg; without an
 ffmpeg binary they are written as GIF instead, by pillow. Frames play at the control rate
@@ -13,6 +13,7 @@ ffmpeg binary they are written as GIF instead, by pillow. Frames play at the con
 """
 from __future__ import annotations
 
+import os
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,15 +22,15 @@ from typing import Any
 import numpy as np
 from PIL import Image
 
-from cw_client.modalities import FRONT, WRIST, tactile_force_field_key, tactile_rgb_key
+from cw_client.modalities import FRONT, WRIST, tactile_depth_key, tactile_force_field_key, tactile_rgb_key
 from cw_server.data.pairs import BENCHMARK_DIR, Pair, goal_observation, load_pairs, read_manifest
 from cw_server.env import make_env
 from cw_server.sim.state import SimState
 from cw_server.viz.figures import contact_sheet, modality_image
 
-VIEWS = (FRONT, WRIST, tactile_rgb_key("right"), tactile_force_field_key("right"))
+VIEWS = (FRONT, WRIST, tactile_rgb_key("right"), tactile_depth_key("right"), tactile_force_field_key("right"))
 FPS = 10  # the control rate
-DEFAULT_CELL = 236  # px per view: two rows of (236 + 20 label) px = 512, four columns = 944, both multiples of 16
+DEFAULT_CELL = 236  # px per view: two rows of (236 + 20 label) px = 512 high, five columns = 1180 (padded to 1184)
 BLOCK = 16  # H.264 macroblock: frames are padded to a multiple of it
 GIF, MP4 = ".gif", ".mp4"
 
@@ -62,8 +63,8 @@ def record_pair(record: dict, directory: Path = BENCHMARK_DIR) -> Pair:
 
 def compose(obs: dict[str, np.ndarray], goal: dict[str, np.ndarray], t: int, budget: int, *,
             cell: int = DEFAULT_CELL) -> np.ndarray:
-    """One video frame: the four views now (top row, the first labelled with the step) and
-    at the goal (bottom row)."""
+    """One video frame: the views now (top row, the first labelled with the step) and at the
+    goal (bottom row)."""
     now = {f"{key} t={t}/{budget}" if i == 0 else key: modality_image(key, obs[key]) for i, key in enumerate(VIEWS)}
     target = {f"goal {key}": modality_image(key, goal[key]) for key in VIEWS}
     return contact_sheet({**now, **target}, columns=len(VIEWS), cell=cell)
@@ -116,13 +117,23 @@ def _padded(image: np.ndarray) -> np.ndarray:
 def write_video(frames: Iterable[np.ndarray], path: Path, *, fps: int = FPS, gif: bool | None = None) -> Path:
     """Write the frames to `path` as mp4, or as GIF (`path` with a .gif suffix) when `gif`
     is true or, by default, when no ffmpeg binary is available. Returns the file written.
-    mp4 frames are padded with black to a multiple of 16 pixels (H.264 macroblocks)."""
+    mp4 frames are padded with black to a multiple of 16 pixels (H.264 macroblocks). The
+    file appears whole or not at all (written beside it, then renamed)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     if gif is None:
         gif = path.suffix == GIF or ffmpeg_executable() is None
-    if gif:
-        return _write_gif(frames, path.with_suffix(GIF), fps)
+    final = path.with_suffix(GIF if gif else MP4)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    partial = final.with_name(f"{final.stem}.partial{final.suffix}")
+    try:
+        (_write_gif if gif else _write_mp4)(frames, partial, fps)
+        os.replace(partial, final)
+    finally:
+        partial.unlink(missing_ok=True)
+    return final
+
+
+def _write_mp4(frames: Iterable[np.ndarray], path: Path, fps: int) -> None:
     import imageio_ffmpeg
 
     writer = None
@@ -131,9 +142,8 @@ def write_video(frames: Iterable[np.ndarray], path: Path, *, fps: int = FPS, gif
             image = _padded(np.ascontiguousarray(image, dtype=np.uint8))
             if writer is None:
                 writer = imageio_ffmpeg.write_frames(
-                    str(path.with_suffix(MP4)), (image.shape[1], image.shape[0]), fps=fps, codec="libx264",
-                    pix_fmt_out="yuv420p", macro_block_size=1, quality=None, output_params=["-crf", "18"],
-                    ffmpeg_log_level="error")
+                    str(path), (image.shape[1], image.shape[0]), fps=fps, codec="libx264", pix_fmt_out="yuv420p",
+                    macro_block_size=1, quality=None, output_params=["-crf", "18"], ffmpeg_log_level="error")
                 writer.send(None)
             writer.send(image.tobytes())
     finally:
@@ -141,15 +151,13 @@ def write_video(frames: Iterable[np.ndarray], path: Path, *, fps: int = FPS, gif
             writer.close()
     if writer is None:
         raise VideoError("no frames to write")
-    return path.with_suffix(MP4)
 
 
-def _write_gif(frames: Iterable[np.ndarray], path: Path, fps: int) -> Path:
+def _write_gif(frames: Iterable[np.ndarray], path: Path, fps: int) -> None:
     images = [Image.fromarray(np.asarray(frame, dtype=np.uint8)) for frame in frames]
     if not images:
         raise VideoError("no frames to write")
-    images[0].save(path, save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0)
-    return path
+    images[0].save(path, format="GIF", save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0)
 
 
 @dataclass(frozen=True)

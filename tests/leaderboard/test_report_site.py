@@ -77,6 +77,13 @@ def test_report_files_hold_the_jobs_numbers(jobs, report):
     assert hrefs and not [h for h in hrefs if h.startswith(("/", "http:", "https:", "file:"))]  # all relative
 
 
+def test_a_second_run_keeps_the_videos_it_made(jobs, report):
+    state_dir, _ = jobs
+    before = {p.name: p.stat().st_mtime_ns for p in (report / "videos").iterdir()}
+    assert main(["leaderboard", "--state-dir", str(state_dir), "--out", str(report), "--videos", "1"]) == 0
+    assert {p.name: p.stat().st_mtime_ns for p in (report / "videos").iterdir()} == before  # no partial files
+
+
 @pytest.mark.skipif(browser.chromium() is None, reason=browser.MISSING)
 def test_the_site_shows_its_tables_plots_and_videos_in_a_browser(jobs, report):
     _, summaries = jobs

@@ -11,7 +11,7 @@ from cw_server.env import make_env
 from cw_server.leaderboard.video import VIEWS, VideoError, compose, episode_video, rollout_frames, write_video
 from cw_server.sim.state import SimState
 
-TASK, OFFSET, CELL = "insertion_usb", 12, 108  # 4 x 108 px wide, 2 x (108 + 20) px high
+TASK, OFFSET, CELL = "insertion_usb", 12, 108  # 5 x 108 px wide (mp4: padded to 544), 2 x (108 + 20) px high
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +52,7 @@ def decoded(path) -> list[np.ndarray]:
 
 def test_replay_starts_at_the_restored_pair_and_reaches_its_goal(frames, fresh_first_frame):
     assert len(frames) == OFFSET + 1 and [f.t for f in frames] == list(range(OFFSET + 1))
-    assert frames[0].image.shape == (2 * (CELL + 20), 4 * CELL, 3)
+    assert frames[0].image.shape == (2 * (CELL + 20), len(VIEWS) * CELL, 3)
     assert np.array_equal(frames[0].image, fresh_first_frame)
     assert not frames[0].info["success"]
     errors = frames[-1].info["errors"]  # replaying a pair's held-out actions reaches its goal bit for bit
@@ -68,8 +68,9 @@ def test_mp4_has_a_frame_per_step_and_starts_with_the_restored_pair(tmp_path, re
     assert len(frames) == OFFSET + 1
     first = fresh_first_frame
     # H.264 (yuv420p, crf 18) is lossy: the decoded frame is close to the exact one, not equal
-    assert frames[0].shape == first.shape
-    error = [np.abs(frame.astype(int) - first.astype(int)).mean() for frame in frames]
+    height, width, _ = first.shape
+    assert frames[0].shape == (height, width + 4, 3)  # padded to whole macroblocks
+    error = [np.abs(frame[:, :width].astype(int) - first.astype(int)).mean() for frame in frames]
     assert error[0] < 2.0 and int(np.argmin(error)) == 0, error  # the first frame, not a later one
 
 
