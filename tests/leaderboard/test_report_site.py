@@ -23,12 +23,11 @@ TASK = "insertion_usb"
 
 @pytest.fixture(scope="module")
 def jobs(live_server):
-    """Two finished jobs of the reference checkpoint on offset 12: one pair, and two pairs
-    (another slice)."""
+    """A finished job of the reference checkpoint on one pair at offset 12 (slices and their
+    separation are tested on made-up entries in test_report.py)."""
     with Client(live_server.address) as client:
-        one = submit_checkpoint(client, REFERENCE, TASK, pairs_per_offset=1, offsets=[12], name="ref-1")
-        two = submit_checkpoint(client, REFERENCE, TASK, pairs_per_offset=2, offsets=[12], name="ref-2")
-        summaries = {job: wait(client, job, poll_s=0.2, timeout_s=300) for job in (one, two)}
+        job = submit_checkpoint(client, REFERENCE, TASK, pairs_per_offset=1, offsets=[12], name="ref-1")
+        summaries = {job: wait(client, job, poll_s=0.2, timeout_s=240)}
     return live_server.state_dir, summaries
 
 
@@ -58,7 +57,7 @@ def test_entries_are_loaded_from_the_job_folders(jobs):
 
 def test_report_files_hold_the_jobs_numbers(jobs, report):
     _, summaries = jobs
-    main_slice = next(s for s in summaries.values() if s["benchmark"]["pairs_per_offset"] == 2)
+    (main_slice,) = summaries.values()
     rows = list(csv.reader((report / "tables" / "main_table.csv").open()))
     assert rows[0] == ["Category", "Task", "PointCloud+FF success %"]
     assert rows[1][:2] == ["Insertion", TASK]
@@ -71,7 +70,7 @@ def test_report_files_hold_the_jobs_numbers(jobs, report):
             assert image.format == "PNG" and image.width > 300
     assert not (report / "plots" / "tactile_gain.png").exists()  # no vision-only entry to compare with
     videos = sorted((report / "videos").glob("*.mp4"))
-    assert len(videos) == 2  # one per entry
+    assert len(videos) == 1  # one per entry
     html = (report / "index.html").read_text()
     hrefs = re.findall(r'(?:href|src)="([^"]+)"', html)
     assert hrefs and not [h for h in hrefs if h.startswith(("/", "http:", "https:", "file:"))]  # all relative
@@ -91,8 +90,8 @@ def test_the_site_shows_its_tables_plots_and_videos_in_a_browser(jobs, report):
     found, statuses = browser.probe(report.parent, pages)
     index, *entry_pages = found
     assert index["title"] == "ContactWorld leaderboard"
-    assert index["tables"] >= 4  # main, long horizon, ranked entries, the other slice's entries
-    assert "Entries on other slices" in index["text"] and "ref-1" in index["text"]
+    assert index["tables"] == 3  # main, long horizon, ranked entries
+    assert "ref-1" in index["text"] and "PointCloud+FF" in index["text"]
     assert index["images"] and all(i["width"] > 0 for i in index["images"]), index["images"]
     for page in entry_pages:
         assert page["tables"] == 3 and "Provenance" in page["text"]  # facts, metrics, provenance
@@ -133,9 +132,8 @@ def test_video_command_renders_one_episode_of_a_job(jobs, tmp_path, capsys):
 ])
 def test_video_command_refuses_what_does_not_exist(jobs, tmp_path, capsys, arguments, message):
     state_dir, summaries = jobs
-    one_pair = next(job for job, s in summaries.items() if s["benchmark"]["pairs_per_offset"] == 1)
     if "--job" not in arguments:
-        arguments = ["--job", one_pair, *arguments]
+        arguments = ["--job", next(iter(summaries)), *arguments]
     assert main(["video", "--state-dir", str(state_dir), *arguments, "--out", str(tmp_path / "x.mp4")]) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "x.mp4").exists()
