@@ -30,7 +30,7 @@ DPI = 100
 def _colour(board: Board, column: Column):
     from matplotlib import colormaps
 
-    return colormaps["tab20"](board.columns.index(column) % 20)
+    return colormaps["tab10"](board.columns.index(column) % 10)
 
 
 def _save(figure: Figure, path: Path) -> Path:

@@ -82,6 +82,10 @@ def _facts(facts: Sequence[tuple[str, str]]) -> str:
     return f'<table class="facts"><tbody>{rows}</tbody></table>'
 
 
+def _count(n: int, one: str, many: str) -> str:
+    return f"{n} {one if n == 1 else many}"
+
+
 def _percent(value: float | None) -> str:
     return "-" if value is None else f"{100 * value:.1f}"
 
@@ -106,8 +110,10 @@ def index_page(content: SiteContent) -> str:
         parts.append("<p>No finished entries yet.</p>")
     else:
         board = content.board
-        parts.append(f"<p>Main slice: {html.escape(board.slice.describe())}; {len(board.slice.entries)} entries on "
-                     f"{len(board.tasks)} tasks. Only entries on this slice are compared.</p>")
+        counts = (f"{_count(len(board.slice.entries), 'entry', 'entries')} on "
+                  f"{_count(len(board.tasks), 'task', 'tasks')}")
+        parts.append(f"<p>Main slice: {html.escape(board.slice.describe())}; {counts}. "
+                     "Only entries on this slice are compared.</p>")
         for title, fragment, files in content.tables:
             downloads = ", ".join(f'<a href="{_link(p)}">{html.escape(kind)}</a>' for kind, p in files.items())
             parts += [f"<h2>{html.escape(title)}</h2>", fragment, f"<p>Download: {downloads}</p>"]

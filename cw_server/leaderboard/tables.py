@@ -2,7 +2,8 @@
 
 * main table (the paper's "main_results"): tasks grouped by category as rows, modality
   combinations as columns, each cell the success rate averaged over the goal offsets,
-  the best modality combination of each row in bold, and the average over tasks;
+  the best modality combination of each row in bold (unless all tie), and the average
+  over tasks;
 * long-horizon table ("long_horizon"): one row per goal offset, each cell the success at
   that offset averaged over the tasks of its column.
 
@@ -58,10 +59,11 @@ def _group(column: Column) -> tuple[str, str]:
 
 
 def _best(values: Sequence[float | None], columns: Sequence[Column]) -> frozenset[int]:
-    """Positions of the row's best modality combination (named baselines are not ranked)."""
+    """Positions of the row's best modality combination (named baselines are not ranked);
+    none where all combinations tie, as nothing then stands out."""
     ranked = [(v, i) for i, (v, c) in enumerate(zip(values, columns, strict=True))
               if v is not None and c.visual is not None]
-    if not ranked:
+    if len({v for v, _ in ranked}) < 2:
         return frozenset()
     top = max(v for v, _ in ranked)
     return frozenset(i for v, i in ranked if v == top)

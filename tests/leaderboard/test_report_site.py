@@ -63,7 +63,7 @@ def test_report_files_hold_the_jobs_numbers(jobs, report):
     assert rows[1][:2] == ["Insertion", TASK]
     assert float(rows[1][2]) == pytest.approx(100 * main_slice["overall"]["success_rate"]["mean"])
     markdown = (report / "tables" / "main_table.md").read_text()
-    assert f"| Insertion | {TASK} | **{100 * main_slice['overall']['success_rate']['mean']:.1f}** |" in markdown
+    assert f"| Insertion | {TASK} | {100 * main_slice['overall']['success_rate']['mean']:.1f} |" in markdown
     assert (report / "tables" / "long_horizon.tex").read_text().startswith(r"\begin{table*}")
     for name in ("categories.png", f"success_{TASK}.png"):
         with Image.open(report / "plots" / name) as image:

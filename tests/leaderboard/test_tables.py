@@ -50,6 +50,7 @@ def test_main_table_cells_are_the_entries_success_averaged_over_offsets(entries)
     assert rows["insertion_usb"].values == pytest.approx((None, 0.125, 0.375, 0.0))
     assert rows["insertion_peg"].values == pytest.approx((None, None, 0.875, None))  # the better of c and c-worse
     assert rows["insertion_usb"].bold == {2}  # best modality combination; baselines are not ranked
+    assert rows["insertion_peg"].bold == set()  # one combination scored: nothing to stand out from
     average = table.rows[-1]
     assert average.labels == ("Average", "") and average.values == pytest.approx((0.125, 0.125, 0.625, 0.0))
     assert "PointCloud Only (1 of 3)" in table.note
