@@ -11,7 +11,6 @@ The names below are the service's on-disk layout (this stage cannot import the s
 """
 from __future__ import annotations
 
-import io
 import json
 import tarfile
 import zipfile
@@ -41,21 +40,20 @@ class Loaded:
 
 
 def _member(archive: Path, name: str) -> bytes:
-    """One member of an uncompressed tar or zip checkpoint archive, at most MAX_CONFIG_BYTES."""
-    data = archive.read_bytes()
+    """One member of an uncompressed tar or zip checkpoint archive, at most MAX_CONFIG_BYTES
+    (read from the archive in place: the weights are never loaded)."""
     try:
-        if zipfile.is_zipfile(io.BytesIO(data)):
-            with zipfile.ZipFile(io.BytesIO(data)) as zf:
+        if zipfile.is_zipfile(archive):
+            with zipfile.ZipFile(archive) as zf:
                 info = zf.getinfo(name)
                 if info.file_size > MAX_CONFIG_BYTES:
                     raise JobFolderError(f"{archive}: {name} is larger than {MAX_CONFIG_BYTES} bytes")
                 return zf.read(info)
-        with tarfile.open(fileobj=io.BytesIO(data), mode="r:") as tf:
+        with tarfile.open(archive, mode="r:") as tf:
             member = tf.getmember(name)
-            if not member.isreg() or member.size > MAX_CONFIG_BYTES:
+            extracted = tf.extractfile(member) if member.isreg() and member.size <= MAX_CONFIG_BYTES else None
+            if extracted is None:
                 raise JobFolderError(f"{archive}: {name} is not a regular file of at most {MAX_CONFIG_BYTES} bytes")
-            extracted = tf.extractfile(member)
-            assert extracted is not None  # a regular file always extracts
             return extracted.read()
     except (KeyError, tarfile.TarError, zipfile.BadZipFile, OSError) as error:
         raise JobFolderError(f"{archive}: cannot read {name}: {error}") from None
@@ -63,9 +61,9 @@ def _member(archive: Path, name: str) -> bytes:
 
 def checkpoint_modalities(archive: Path) -> tuple[str, ...]:
     """The observation keys the checkpoint's model consumes, from its config.json."""
+    data = _member(archive, CONFIG_MEMBER)
     try:
-        manifest = json.loads(_member(archive, CONFIG_MEMBER))
-        return ModelConfig.from_dict(manifest["model"]).modalities
+        return ModelConfig.from_dict(json.loads(data)["model"]).modalities
     except (ValueError, KeyError, TypeError, ConfigError) as error:
         raise JobFolderError(f"{archive}: {CONFIG_MEMBER} names no model config: {error}") from None
 
