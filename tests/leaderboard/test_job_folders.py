@@ -7,22 +7,12 @@ import tarfile
 
 import pytest
 
-from cw_client.metrics import summarise_episodes
 from cw_client.modalities import POINTCLOUD, tactile_force_field_key
 from cw_server.leaderboard.job_folders import JobFolderError, checkpoint_modalities, job_entry, load_state_dir
 from cw_server.paths import ASSETS_DIR
-from tests.leaderboard.synthetic import ERRORS
+from tests.leaderboard.synthetic import summary
 
 REFERENCE = ASSETS_DIR / "reference" / "insertion_usb_pointcloud_ff"
-
-
-def summary(name: str) -> dict:
-    records = [{"task": "insertion_usb", "pair": p, "offset": 12, "budget": 15, "seed": 0, "steps": 4,
-                "success": p == 0, "initial_errors": ERRORS, "final_errors": ERRORS, "hard": False,
-                "sim_fault": None, "actions": []} for p in range(3)]
-    return summarise_episodes(records, submission={"kind": "checkpoint", "name": name},
-                              benchmark={"version": "cw-bench-2-x", "task": "insertion_usb", "offsets": [12],
-                                         "pairs_per_offset": 3, "pairs": {"12": [0, 1, 2]}})
 
 
 def job_folder(state, job_id: str, state_name: str = "done", *, published: bool = False, summary_text=None):
@@ -30,7 +20,8 @@ def job_folder(state, job_id: str, state_name: str = "done", *, published: bool 
     folder.mkdir(parents=True)
     (folder / "job.json").write_text(json.dumps({"id": job_id, "state": state_name, "published": published,
                                                  "finished": "2026-12-18T10:00:00+00:00", "owner": "alice"}))
-    (folder / "metrics_summary.json").write_text(summary_text or json.dumps(summary(job_id)))
+    made = summary(job_id, "insertion_usb", {12: 1}, pairs=3, version="cw-bench-2-x")  # 1 of 3 solved
+    (folder / "metrics_summary.json").write_text(summary_text or json.dumps(made))
     with tarfile.open(folder / "checkpoint.tar", "w") as tar:
         for member in ("config.json", "model.safetensors"):
             tar.add(REFERENCE / member, arcname=member)
