@@ -24,10 +24,11 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 from cw_server import make_env, success
-from cw_server.data.pairs import EXPERT_NOISE, OFFSETS, load_pairs, play_pair
+from cw_server.data.pairs import EXPERT_NOISE, OFFSETS, load_pairs
 from cw_server.data.rollout import run_expert_episode
 from cw_server.data.splits import Split, episode_seed
 from cw_server.eval.baselines import BASELINES
+from cw_server.eval.play import play_pair, replay_actions
 from cw_server.sim.state import SimState
 from cw_server.tasks.registry import TASKS
 
@@ -60,14 +61,13 @@ def _pairs(task_id: str, baseline_pairs: int) -> dict:
         like = env.get_state()
         for pair in pairs:
             at_start += success(SimState.from_vector(pair.initial_state, like=like), pair.goal)
-            replayed += play_pair(env, pair, lambda t, pair=pair: pair.actions[min(t, pair.offset - 1)],
-                                  steps=pair.offset)[0]
+            replayed += play_pair(env, pair, replay_actions(pair), steps=pair.offset).success
         for offset in OFFSETS:
             for pair in pairs.with_offset(offset)[:baseline_pairs]:
                 baseline_total += 1
                 initial = SimState.from_vector(pair.initial_state, like=like)
                 for name, make_policy in BASELINES.items():
-                    solved[name] += play_pair(env, pair, make_policy(pair, initial, rng))[0]
+                    solved[name] += play_pair(env, pair, make_policy(pair, initial, rng)).success
     finally:
         env.close()
     return {"pairs": len(pairs), "replay_rate": replayed / len(pairs), "baseline_pairs": baseline_total,

@@ -35,6 +35,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="automatic restarts of a job whose evaluation process died")
     parser.add_argument("--reply-cache-bytes", type=int, default=DEFAULTS.reply_cache_bytes,
                         help="bytes of replies kept for retries, all clients together")
+    parser.add_argument("--benchmark", type=Path, default=None, metavar="DIR",
+                        help="score runs and jobs on the pairs in DIR (a private test split from `cw-server pairs "
+                             "build --split test`); default: the shipped public dev split")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -45,7 +48,8 @@ def run(args: argparse.Namespace) -> int:
                               idle_timeout_s=args.idle_timeout, spare_workers=args.spare_workers,
                               job_parallel=args.job_parallel, job_threads=args.job_threads,
                               job_retries=args.job_retries, reply_cache_bytes=args.reply_cache_bytes,
-                              auth_dir=args.auth, insecure=args.insecure, **settings)
+                              auth_dir=args.auth, insecure=args.insecure,
+                              benchmark_dir=args.benchmark, **settings)
         server = Server(config)
     except (InsecureBind, ValueError, OSError) as error:
         print(f"cw-server serve: {error}", file=sys.stderr)

@@ -8,8 +8,9 @@ an episode restored from the pair reports the same errors in its record.
 from __future__ import annotations
 
 from functools import cache
+from pathlib import Path
 
-from cw_server.data.pairs import OFFSETS, Pair, TaskPairs, load_pairs
+from cw_server.data.pairs import BENCHMARK_DIR, OFFSETS, Pair, TaskPairs, load_pairs
 from cw_server.sim.state import SimState
 from cw_server.tasks.success import PoseErrors, pose_errors
 
@@ -28,10 +29,11 @@ def hard_pairs_per_offset(pairs: TaskPairs) -> dict[str, int]:
 
 
 @cache
-def task_hard_pairs(task_id: str) -> dict[str, int] | None:
-    """`hard_pairs_per_offset` of a task's shipped pairs; None where the benchmark has none.
-    Read once per process (the shipped files do not change under a running server)."""
+def task_hard_pairs(task_id: str, directory: Path = BENCHMARK_DIR) -> dict[str, int] | None:
+    """`hard_pairs_per_offset` of a task's pairs in `directory` (default: the shipped dev
+    split); None where the benchmark has none. Read once per process (the pair files do not
+    change under a running server)."""
     try:
-        return hard_pairs_per_offset(load_pairs(task_id))
+        return hard_pairs_per_offset(load_pairs(task_id, directory))
     except (FileNotFoundError, KeyError):
         return None

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,6 +38,7 @@ BENCHMARK_MAJOR = 2  # how pairs are drawn; part of the benchmark version
 BENCHMARK_DIR = ASSETS_DIR / "benchmark"
 MANIFEST_PATH = BENCHMARK_DIR / "MANIFEST.json"
 BENCHMARK_FORMAT = "contactworld-pybullet-pairs/1"
+DEV_SPLIT, TEST_SPLIT = "dev", "test"
 
 
 class BenchmarkIntegrityError(RuntimeError):
@@ -110,9 +111,19 @@ def content_hash(arrays: dict[str, np.ndarray]) -> str:
     return digest.hexdigest()
 
 
-def benchmark_version(task_hashes: dict[str, str]) -> str:
+def benchmark_version(task_hashes: dict[str, str], split: str = DEV_SPLIT) -> str:
+    """`cw-bench-<major>-<hash>` for the dev split (unchanged since splits exist), with the
+    split's name before the hash for any other: `cw-bench-2-test-<hash>`."""
     digest = hashlib.sha256(json.dumps(task_hashes, sort_keys=True).encode()).hexdigest()
-    return f"cw-bench-{BENCHMARK_MAJOR}-{digest[:12]}"
+    infix = "" if split == DEV_SPLIT else f"{split}-"
+    return f"cw-bench-{BENCHMARK_MAJOR}-{infix}{digest[:12]}"
+
+
+def split_of(manifest: dict) -> str:
+    """The split a benchmark manifest describes: the shipped pairs are the public `dev`
+    split (manifests written before splits existed say nothing and are `dev` too); a private
+    `test` split is built from a secret seed (`pair_builder`) and never leaves its server."""
+    return str(manifest.get("split", DEV_SPLIT))
 
 
 def pair_path(task_id: str, directory: Path = BENCHMARK_DIR) -> Path:
@@ -141,22 +152,27 @@ def load_pairs(task_id: str, directory: Path = BENCHMARK_DIR) -> TaskPairs:
     return pairs
 
 
-def write_benchmark(entries: dict[str, tuple[TaskPairs, dict]], directory: Path = BENCHMARK_DIR) -> dict:
+def write_benchmark(entries: dict[str, tuple[TaskPairs, dict]], directory: Path = BENCHMARK_DIR, *,
+                    split: str = DEV_SPLIT, pair_draw_seed: int | None = PAIR_DRAW_SEED) -> dict:
     """Write pair files and the manifest, merged with the tasks already in it when those
-    were drawn the same way (same major version); an older manifest is replaced whole,
-    so one benchmark version never mixes two ways of drawing pairs."""
+    were drawn the same way (same major version and split); an older manifest is replaced
+    whole, so one benchmark version never mixes two ways of drawing pairs. A test split's
+    manifest records no draw seed (it is secret)."""
     directory.mkdir(parents=True, exist_ok=True)
     manifest_path = directory / MANIFEST_PATH.name
     manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {}
-    if manifest.get("benchmark_major") != BENCHMARK_MAJOR:
+    if manifest.get("benchmark_major") != BENCHMARK_MAJOR or split_of(manifest) != split:
         manifest = {"tasks": {}}
     for task_id, (pairs, entry) in entries.items():
         np.savez_compressed(pair_path(task_id, directory), **pairs.arrays)
         manifest["tasks"][task_id] = entry
     manifest["format"], manifest["benchmark_major"] = BENCHMARK_FORMAT, BENCHMARK_MAJOR
     manifest["offsets"], manifest["budgets"] = list(OFFSETS), {str(k): v for k, v in BUDGETS.items()}
-    manifest["pair_draw_seed"], manifest["expert_noise"] = PAIR_DRAW_SEED, EXPERT_NOISE
-    manifest["benchmark_version"] = benchmark_version({t: e["sha256"] for t, e in sorted(manifest["tasks"].items())})
+    manifest["pair_draw_seed"], manifest["expert_noise"] = pair_draw_seed, EXPERT_NOISE
+    if split != DEV_SPLIT:
+        manifest["split"] = split
+    manifest["benchmark_version"] = benchmark_version({t: e["sha256"] for t, e in sorted(manifest["tasks"].items())},
+                                                      split)
     manifest["tasks"] = dict(sorted(manifest["tasks"].items()))
     temporary = manifest_path.with_suffix(".json.tmp")
     temporary.write_text(json.dumps(manifest, indent=2) + "\n")
@@ -164,17 +180,11 @@ def write_benchmark(entries: dict[str, tuple[TaskPairs, dict]], directory: Path 
     return manifest
 
 
-def play_pair(env, pair: Pair, policy: Callable[[int], np.ndarray], steps: int | None = None) -> tuple[bool, int]:
-    """Restore the pair's initial state and act with `policy(t)` for up to `steps` (default:
-    the pair's budget), stopping on success. Returns (solved, steps taken). A pair solved
-    at step 0 would be a bug in the draw: it is never counted."""
-    env.reset(options={"state": SimState.from_vector(pair.initial_state, like=env.get_state()),
-                       "goal": pair.goal})
-    for t in range(pair.budget if steps is None else steps):
-        _, _, terminated, _, _ = env.step(policy(t))
-        if terminated:
-            return True, t + 1
-    return False, pair.budget if steps is None else steps
+def restore_pair(env, pair: Pair) -> tuple[dict, dict]:
+    """Restore the pair's initial state with its goal: how every episode of a pair begins.
+    Returns the environment's (obs, info)."""
+    return env.reset(options={"state": SimState.from_vector(pair.initial_state, like=env.get_state()),
+                              "goal": pair.goal})
 
 
 def goal_observation(env, pair: Pair) -> dict[str, np.ndarray]:
@@ -182,6 +192,6 @@ def goal_observation(env, pair: Pair) -> dict[str, np.ndarray]:
 
     Goals are stored as states, not images, so one pair file serves every modality
     combination; rendering costs one restore. The environment is left at the goal state:
-    restore the initial state (`play_pair` does) before acting."""
+    restore the initial state (`restore_pair`) before acting."""
     obs, _ = env.reset(options={"state": SimState.from_vector(pair.goal_state, like=env.get_state())})
     return obs

@@ -2,7 +2,7 @@
 observation, so a planner that does not beat them has learnt nothing about the task.
 
 A policy here is `make(pair, action_dim, rng) -> policy(t) -> action`, the form
-`cw_server.data.pairs.play_pair` plays.
+`cw_server.eval.play.play_pair` plays.
 
 * `zero`: all zeros. In the 7-D tasks the gripper entry 0 is a command, not "no change":
   it sets each finger to 20 mm (half open), so zero actions let go of a grasped part.

@@ -23,17 +23,22 @@ from pathlib import Path
 
 from cw_client.jsonfile import write_json
 from cw_client.metrics import summarise_episodes
-from cw_server.data.pairs import read_manifest
 from cw_server.env import make_env
 from cw_server.eval.records import wire_record
+from cw_server.eval.runner import run_pairs_parallel
 from cw_server.eval.spec import EvaluationSpec
+from cw_server.eval.summary import (
+    EPISODES_FILE,
+    SUMMARY_FILE,
+    append_rows,
+    benchmark_block,
+    provenance,
+    read_episodes,
+)
 from cw_server.model.checkpoint import load_checkpoint
 from cw_server.planning.cem import CEMConfig, CEMPlanner
-from cw_server.planning.runner import run_pairs_parallel
-from cw_server.provenance import now, software_versions
+from cw_server.provenance import now
 
-EPISODES_FILE = "episodes.jsonl"
-SUMMARY_FILE = "metrics_summary.json"
 SPEC_FILE = "spec.json"
 
 
@@ -42,27 +47,6 @@ class Progress:
     done: int
     total: int
     last: dict | None = field(default=None)
-
-
-def _read_episodes(path: Path) -> list[dict]:
-    """Rows of a possibly torn episodes file: a partial last line (killed mid-write) is dropped."""
-    if not path.exists():
-        return []
-    rows = []
-    for line in path.read_text().splitlines():
-        try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:
-            break
-    return rows
-
-
-def _append_rows(path: Path, rows: list[dict]) -> None:
-    with open(path, "a") as f:
-        for row in rows:
-            f.write(json.dumps(row) + "\n")
-        f.flush()
-        os.fsync(f.fileno())
 
 
 def _prepare_folder(out_dir: Path, spec: EvaluationSpec, sha256: str) -> dict[int, list[dict]]:
@@ -76,7 +60,7 @@ def _prepare_folder(out_dir: Path, spec: EvaluationSpec, sha256: str) -> dict[in
     else:
         write_json(spec_path, identity)
     units: dict[int, list[dict]] = {}
-    for row in _read_episodes(out_dir / EPISODES_FILE):
+    for row in read_episodes(out_dir / EPISODES_FILE):
         units.setdefault(int(row["unit"]), []).append(row["record"])
     return units
 
@@ -110,7 +94,7 @@ def evaluate_checkpoint(checkpoint: str | os.PathLike, spec: EvaluationSpec, out
             records = [wire_record(r, seed=seed, pair=wire[p.index]) for r, p in zip(played, pairs, strict=True)]
             finished[unit] = records
             if out_dir is not None:
-                _append_rows(out_dir / EPISODES_FILE, [{"unit": unit, "record": r} for r in records])
+                append_rows(out_dir / EPISODES_FILE, [{"unit": unit, "record": r} for r in records])
             done += len(records)
             if on_progress is not None:
                 on_progress(Progress(done=done, total=total, last=records[-1]))
@@ -122,24 +106,12 @@ def evaluate_checkpoint(checkpoint: str | os.PathLike, spec: EvaluationSpec, out
         records,
         submission={"kind": "checkpoint", "name": spec.name or loaded.sha256[:12], "checkpoint_sha256": loaded.sha256},
         benchmark=benchmark_block(spec.task, spec.offsets, spec.pairs_per_offset,
-                                  {o: [wire[p.index] for p in selected if p.offset == o] for o in spec.offsets}))
+                                  {o: [wire[p.index] for p in selected if p.offset == o] for o in spec.offsets},
+                                  spec.directory))
     summary["planner"] = {**CEMConfig(rollout_precision=spec.rollout_precision).to_dict(), "seeds": list(spec.seeds),
                           "envs": spec.envs, "threads": spec.threads}
     summary["provenance"] = provenance(started, time.perf_counter() - clock, checkpoint_sha256=loaded.sha256,
-                                       threads=spec.threads)
+                                       threads=spec.threads, directory=spec.directory)
     if out_dir is not None:
         write_json(out_dir / SUMMARY_FILE, summary)
     return summary
-
-
-def benchmark_block(task: str, offsets, pairs_per_offset: int | None, pairs: dict[int, list[int]]) -> dict:
-    """The `benchmark` part of a summary: what exactly was played."""
-    return {"version": read_manifest()["benchmark_version"], "task": task, "offsets": [int(o) for o in offsets],
-            "pairs_per_offset": pairs_per_offset, "pairs": {str(o): [int(i) for i in v] for o, v in pairs.items()}}
-
-
-def provenance(started: str, seconds: float, *, threads: int, checkpoint_sha256: str | None = None) -> dict:
-    """Where a summary came from: benchmark and code versions, packages, times."""
-    return {"benchmark_version": read_manifest()["benchmark_version"], "checkpoint_sha256": checkpoint_sha256,
-            **software_versions("numpy", "pybullet", "torch"), "started": started, "finished": now(),
-            "seconds": float(seconds), "threads": int(threads)}

@@ -1,17 +1,87 @@
-"""Episode records in the protocol's form (docs/protocol.md, section 6).
+"""The one episode recorder, and episode records in the protocol's form (docs/protocol.md, section 6).
 
-Planned episodes (checkpoint jobs) and streamed ones (sessions) both end as an
-`EpisodeRecord` and leave through `wire_record`, so the two kinds of submission are scored
-from identical records. Pairs are named on the wire by their index among the pairs of
-their offset (0..99), the way `open` asks for them. `hard` says whether the pair started
-hard (`cw_server.tasks.success`: an initial error above twice its tolerance); `sim_fault`
-is nil unless a simulator fault ended the episode (then it is a failure, and says what
-happened).
+Every scored or practised episode is recorded here, whoever chooses its actions: checkpoint
+jobs (the closed-loop runner), action-stream sessions and scored runs (`stream`), and pair
+replay and the baselines (`play`). A record starts from the restored pair (`start_record`)
+and each step is logged by `record_step`, which alone decides what a step means: success is
+the environment's `info["success"]` (the paper's criterion; False after a simulator fault),
+`truncated` is the environment's own step limit, and the episode is over on success, a
+simulator fault, truncation or when the pair's budget is spent. So the kinds of submission
+are scored from identical records, and a job's actions replayed through a session give the
+job's record (tests/service/test_scoring_parity.py).
+
+Records leave through `wire_record`. Pairs are named on the wire by their index among the
+pairs of their offset (0..99), the way `open` asks for them. `hard` says whether the pair
+started hard (`cw_server.tasks.success`: an initial error above twice its tolerance);
+`sim_fault` is nil unless a simulator fault ended the episode (then it is a failure, and
+says what happened). This module needs no torch: session workers import it.
 """
 from __future__ import annotations
 
-from cw_server.planning.runner import EpisodeRecord
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from cw_server.data.pairs import Pair
 from cw_server.tasks.success import PoseErrors
+
+
+@dataclass
+class EpisodeRecord:
+    task_id: str
+    pair_index: int
+    offset: int
+    budget: int
+    success: bool = False
+    steps: int = 0
+    truncated: bool = False  # the environment's own step limit ended the episode
+    sim_fault: str | None = None  # what was unphysical when a simulator fault ended the episode
+    initial_errors: dict[str, float] = field(default_factory=dict)
+    final_errors: dict[str, float] = field(default_factory=dict)
+    goal_ms: float = 0.0  # planner.reset: encoding the goal (planned episodes)
+    costs: list[float] = field(default_factory=list)  # planning cost at each step, before acting (planned)
+    errors: list[dict[str, float]] = field(default_factory=list)  # pose errors after each step
+    plan_ms: list[float] = field(default_factory=list)  # wall time of each plan call (planned)
+    actions: list[list[float]] = field(default_factory=list)  # executed actions
+    done: bool = False  # the episode is over: no further step is recorded
+
+    def to_dict(self) -> dict[str, Any]:
+        data = asdict(self)
+        times = np.asarray(self.plan_ms, dtype=float)
+        data["plan_ms_median"] = float(np.median(times)) if times.size else None
+        data["plan_ms_p95"] = float(np.percentile(times, 95)) if times.size else None
+        return data
+
+
+def start_record(pair: Pair, info: dict) -> EpisodeRecord:
+    """The record of an episode of `pair`, from the `info` of the restore that began it."""
+    record = EpisodeRecord(task_id=pair.task_id, pair_index=pair.index, offset=pair.offset, budget=pair.budget)
+    record.initial_errors = record.final_errors = _floats(info["errors"])
+    record.done = record.budget <= 0
+    return record
+
+
+def record_step(record: EpisodeRecord, action: np.ndarray, info: dict, truncated: bool, *,
+                cost: float | None = None, plan_ms: float | None = None) -> bool:
+    """Log one executed step (`info` and `truncated` as the environment's step returned them);
+    True when the episode is over."""
+    if record.done:
+        raise ValueError("the episode is over; nothing more is recorded")
+    if cost is not None:
+        record.costs.append(float(cost))
+    if plan_ms is not None:
+        record.plan_ms.append(float(plan_ms))
+    record.actions.append([float(a) for a in np.asarray(action).ravel()])
+    record.errors.append(_floats(info["errors"]))
+    record.steps += 1
+    record.final_errors = record.errors[-1]
+    record.success = bool(info["success"])
+    record.sim_fault = info.get("sim_fault")
+    record.truncated = bool(truncated) and not record.success and record.sim_fault is None
+    record.done = (record.success or record.sim_fault is not None or bool(truncated)
+                   or record.steps >= record.budget)
+    return record.done
 
 
 def wire_record(record: EpisodeRecord, *, seed: int, pair: int) -> dict:
@@ -26,3 +96,7 @@ def wire_record(record: EpisodeRecord, *, seed: int, pair: int) -> dict:
         "planning_cost": float(record.costs[-1]) if record.costs else None,
         "plan_ms_median": record.to_dict()["plan_ms_median"], "actions": record.actions,
     }
+
+
+def _floats(errors: dict) -> dict[str, float]:
+    return {key: float(np.asarray(value)) for key, value in errors.items()}

@@ -7,8 +7,9 @@ model code.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
-from cw_server.data.pairs import OFFSETS, Pair, load_pairs
+from cw_server.data.pairs import BENCHMARK_DIR, OFFSETS, Pair, load_pairs
 from cw_server.planning.precision import ROLLOUT_PRECISIONS
 
 
@@ -25,6 +26,7 @@ class EvaluationSpec:
     threads: int = 2
     rollout_precision: str = "float32"
     name: str | None = None
+    benchmark: str | None = None  # folder of the pairs (`serve --benchmark`); None: the shipped dev split
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "offsets", tuple(int(o) for o in self.offsets))
@@ -48,9 +50,13 @@ class EvaluationSpec:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    @property
+    def directory(self) -> Path:
+        return BENCHMARK_DIR if self.benchmark is None else Path(self.benchmark)
+
     def pairs(self) -> list[Pair]:
         """The selected pairs, offset by offset, each offset's first N in file order."""
-        pairs = load_pairs(self.task)
+        pairs = load_pairs(self.task, self.directory)
         return [p for offset in self.offsets for p in pairs.with_offset(offset)[:self.pairs_per_offset]]
 
     def chunks(self) -> list[tuple[int, list[Pair]]]:
@@ -60,5 +66,5 @@ class EvaluationSpec:
 
     def wire_indices(self) -> dict[int, int]:
         """Global pair index -> its wire index (position within its offset)."""
-        pairs = load_pairs(self.task)
+        pairs = load_pairs(self.task, self.directory)
         return {p.index: pairs.index_in_offset(p) for p in self.pairs()}

@@ -1,87 +1,191 @@
-"""One benchmark pair played by an external action stream (a client's own policy).
+"""Benchmark pairs played by an external action stream (a client's own policy).
 
-This is what a server session runs: the same pair restore, goal rendering, success test
-and episode record as a checkpoint job, so an action-stream submission and a planned one
-are scored identically. The episode is over on success or when the budget is spent;
-stepping after that is refused, as is a malformed action (which changes nothing). A
-simulator fault (`cw_server.sim.faults`) ends the episode too, as a failure whose record
-says what happened in `sim_fault`.
+This is what a server session runs, with the same pair restore, goal rendering, success
+test and episode recorder (`records`) as a checkpoint job, so an action-stream submission
+and a planned one are scored identically. An episode is over on success, a simulator fault
+(`cw_server.sim.faults`; a failure whose record says what happened in `sim_fault`) or when
+the budget is spent; stepping after that is refused, as is a malformed action (which
+changes nothing).
+
+Two kinds of session play pairs:
+
+* `StreamEpisode` (`open`): free practice on one pair of the public split. Every step
+  answers with the pose errors and success, `reset` restarts the pair at any time, and
+  nothing is stored: practice never reaches a leaderboard.
+* `ScoredRun` (`run_begin`): the server-recorded run. The pairs and their order are fixed
+  here, one episode at a time: `reset` starts the next episode and is refused once the
+  current one has been stepped and is not over (a failed attempt cannot be erased); a step
+  says only `done` until the episode has ended, then its errors and success. Each finished
+  episode is appended to the run's job folder, and after the last one the metrics summary
+  is written there with the same code as a checkpoint job (`summary`, `cw_client.metrics`).
+
+No torch here: a session worker never imports it (tests/service/test_scored_runs.py).
 """
 from __future__ import annotations
 
-import numpy as np
+import time
+from pathlib import Path
 
-from cw_server.data.pairs import goal_observation, load_pairs
+from cw_client.jsonfile import write_json
+from cw_client.metrics import summarise_episodes
+from cw_server.data.pairs import BENCHMARK_DIR, Pair, TaskPairs, goal_observation, load_pairs, restore_pair
 from cw_server.env import make_env
-from cw_server.eval.records import wire_record
-from cw_server.planning.runner import EpisodeRecord
+from cw_server.eval.records import EpisodeRecord, record_step, start_record, wire_record
+from cw_server.eval.summary import EPISODES_FILE, SUMMARY_FILE, append_rows, benchmark_block, provenance
+from cw_server.provenance import now
 from cw_server.sim.controller import validate_action
-from cw_server.sim.state import SimState
+
+PRACTICE_SEED = 0  # the `seed` of a practice record unless `open` names one
 
 
 class EpisodeOver(RuntimeError):
     """A step after the episode ended (success or budget), or before it started."""
 
 
-class StreamEpisode:
-    def __init__(self, task: str, offset: int, pair: int, modalities: tuple[str, ...], seed: int = 0) -> None:
-        pairs = load_pairs(task)
-        chosen = pairs.with_offset(offset)
-        if not 0 <= pair < len(chosen):
-            raise IndexError(f"pair {pair} out of range: offset {offset} of {task} has {len(chosen)} pairs")
-        self.pair = chosen[pair]
-        self.wire_pair = pairs.index_in_offset(self.pair)
-        self.seed = int(seed)
-        self.env = make_env(task, modalities=modalities, seed=seed)
+class ResetRefused(RuntimeError):
+    """A scored run's `reset` after the current episode's first step, before it is over."""
+
+
+class PairEpisode:
+    """One pair played in `env`, recorded by the one recorder."""
+
+    def __init__(self, env, pair: Pair, wire_pair: int, seed: int) -> None:
+        self.env, self.pair, self.wire_pair, self.seed = env, pair, wire_pair, int(seed)
         self.record: EpisodeRecord | None = None
-        self.done = False
-
-    @property
-    def budget(self) -> int:
-        return self.pair.budget
-
-    @property
-    def t(self) -> int:
-        return 0 if self.record is None else self.record.steps
 
     def reset(self) -> dict:
         """Restore the pair's initial state: {obs, goal_obs, budget, t}."""
         goal_obs = goal_observation(self.env, self.pair)
-        state = SimState.from_vector(self.pair.initial_state, like=self.env.get_state())
-        obs, info = self.env.reset(options={"state": state, "goal": self.pair.goal})
-        p = self.pair
-        self.record = EpisodeRecord(task_id=p.task_id, pair_index=p.index, offset=p.offset, budget=p.budget)
-        self.record.initial_errors = self.record.final_errors = _floats(info["errors"])
-        self.done = False
-        return {"obs": obs, "goal_obs": goal_obs, "budget": self.budget, "t": 0}
+        obs, info = restore_pair(self.env, self.pair)
+        self.record = start_record(self.pair, info)
+        return {"obs": obs, "goal_obs": goal_obs, "budget": self.pair.budget, "t": 0}
 
     def step(self, action) -> dict:
         """Act once; ActionError (nothing changes) for a malformed action, EpisodeOver when done."""
-        if self.record is None:
-            raise EpisodeOver("reset the session before stepping")
-        if self.done:
-            raise EpisodeOver(f"the episode is over (t = {self.t}, success = {self.record.success}); reset or close")
-        validated = validate_action(action, self.env.action_space.shape[0])
-        obs, _, terminated, truncated, info = self.env.step(validated)
         record = self.record
-        record.actions.append([float(a) for a in validated])
-        record.errors.append(_floats(info["errors"]))
-        record.final_errors = record.errors[-1]
-        record.steps += 1
-        record.success = bool(terminated)
-        record.sim_fault = info.get("sim_fault")
-        record.truncated = bool(truncated) and not terminated and record.sim_fault is None
-        self.done = bool(terminated or truncated) or record.steps >= record.budget
-        return {"obs": obs, "t": record.steps, "done": self.done, "success": record.success,
+        if record is None:
+            raise EpisodeOver("reset the session before stepping")
+        if record.done:
+            raise EpisodeOver(f"the episode is over (t = {record.steps}, success = {record.success}); reset or close")
+        validated = validate_action(action, self.env.action_space.shape[0])
+        obs, _, _, truncated, info = self.env.step(validated)
+        record_step(record, validated, info, truncated)
+        return {"obs": obs, "t": record.steps, "done": record.done, "success": record.success,
                 "truncated": record.truncated, "errors": record.final_errors, "sim_fault": record.sim_fault}
+
+    @property
+    def stepped(self) -> bool:
+        return self.record is not None and self.record.steps > 0
 
     def wire_record(self) -> dict | None:
         """The episode record (nil before the first reset)."""
         return None if self.record is None else wire_record(self.record, seed=self.seed, pair=self.wire_pair)
 
-    def close(self) -> None:
+
+class StreamEpisode:
+    """A practice session: one pair, reset at will, full feedback, nothing stored.
+
+    `seed` changes nothing in the simulation (an episode starts from the pair's exact state
+    and has no randomness); it is the `seed` the record carries, the repetition index the
+    metrics average over, as planner seeds are for checkpoint jobs."""
+
+    def __init__(self, task: str, offset: int, pair: int, modalities: tuple[str, ...], seed: int = PRACTICE_SEED,
+                 directory: Path = BENCHMARK_DIR) -> None:
+        pairs = load_pairs(task, directory)
+        chosen = pairs.with_offset(offset)
+        if not 0 <= pair < len(chosen):
+            raise IndexError(f"pair {pair} out of range: offset {offset} of {task} has {len(chosen)} pairs")
+        self.env = make_env(task, modalities=modalities)
+        self.episode = PairEpisode(self.env, chosen[pair], pairs.index_in_offset(chosen[pair]), seed)
+
+    @property
+    def budget(self) -> int:
+        return self.episode.pair.budget
+
+    def reset(self) -> dict:
+        return self.episode.reset()
+
+    def step(self, action) -> dict:
+        return self.episode.step(action)
+
+    def wire_record(self) -> dict | None:
+        return self.episode.wire_record()
+
+    def close(self) -> dict:
         self.env.close()
+        return {"record": self.wire_record()}
 
 
-def _floats(errors: dict) -> dict[str, float]:
-    return {key: float(np.asarray(value)) for key, value in errors.items()}
+class ScoredRun:
+    """A server-recorded run: `plan` fixes the pairs ([(offset, wire pair)], in play order),
+    results go to `folder` (the run's job folder)."""
+
+    def __init__(self, task: str, plan: list[tuple[int, int]], modalities: tuple[str, ...], folder: Path, *,
+                 submission: dict, pairs_per_offset: int | None, directory: Path = BENCHMARK_DIR) -> None:
+        if not plan:
+            raise ValueError("a scored run needs at least one pair")
+        self.task, self.folder, self.directory = task, Path(folder), directory
+        self.submission, self.pairs_per_offset = dict(submission), pairs_per_offset
+        pairs: TaskPairs = load_pairs(task, directory)
+        by_offset = {o: pairs.with_offset(o) for o in {offset for offset, _ in plan}}
+        self.plan = [(by_offset[offset][index], index) for offset, index in plan]
+        self.env = make_env(task, modalities=modalities)
+        self.current: PairEpisode | None = None
+        self.records: list[dict] = []
+        self.started, self.clock = now(), time.perf_counter()
+
+    @property
+    def episodes(self) -> int:
+        return len(self.plan)
+
+    @property
+    def finished(self) -> bool:
+        return len(self.records) == self.episodes
+
+    def _where(self) -> dict:
+        return {"episode": len(self.records), "episodes": self.episodes}
+
+    def reset(self) -> dict:
+        """Start the next episode (or restart the current one before its first step)."""
+        current = self.current
+        if current is not None and current.stepped and not current.record.done:
+            raise ResetRefused(f"episode {len(self.records)} of this scored run has been stepped "
+                               f"(t = {current.record.steps}) and is not over: it cannot be reset")
+        if current is None or current.stepped:
+            if self.finished:
+                raise EpisodeOver(f"the run is over: all {self.episodes} episodes were played; close the session")
+            pair, wire = self.plan[len(self.records)]
+            self.current = current = PairEpisode(self.env, pair, wire, seed=0)
+        reply = current.reset()
+        return {**reply, **self._where(), "offset": current.pair.offset, "pair": current.wire_pair}
+
+    def step(self, action) -> dict:
+        """A step; `errors`, `success`, `truncated` and `sim_fault` only once the episode is over."""
+        if self.current is None:
+            raise EpisodeOver("reset the session before stepping: reset starts the run's next episode")
+        reply = self.current.step(action)
+        where = self._where()
+        if not reply["done"]:
+            return {"obs": reply["obs"], "t": reply["t"], "done": False, **where}
+        record = self.current.wire_record()
+        self.records.append(record)
+        append_rows(self.folder / EPISODES_FILE, [{"unit": 0, "record": record}])
+        write_json(self.folder / "progress.json", {"done": len(self.records), "total": self.episodes})
+        if self.finished:
+            self._write_summary()
+        return {**reply, **where, "run_finished": self.finished}
+
+    def _write_summary(self) -> None:
+        offsets = list(dict.fromkeys(pair.offset for pair, _ in self.plan))
+        pairs = {o: [wire for pair, wire in self.plan if pair.offset == o] for o in offsets}
+        summary = summarise_episodes(self.records, submission=self.submission,
+                                     benchmark=benchmark_block(self.task, offsets, self.pairs_per_offset, pairs,
+                                                               self.directory))
+        summary["provenance"] = provenance(self.started, time.perf_counter() - self.clock, threads=1,
+                                           directory=self.directory)
+        write_json(self.folder / SUMMARY_FILE, summary)
+
+    def close(self) -> dict:
+        self.env.close()
+        return {"record": self.records[-1] if self.records else None, "episodes_played": len(self.records),
+                "episodes": self.episodes, "finished": self.finished}

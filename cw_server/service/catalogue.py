@@ -1,18 +1,20 @@
 """What the server can tell without simulating: tasks, specs and the benchmark's shape.
 
 Built once at start-up from the task registry and the pairs manifest; the answers to
-`list_tasks`, `task_spec` and `benchmark_info` never contain initial or goal states.
+`list_tasks`, `task_spec` and `benchmark_info` never contain initial or goal states (nor,
+for a private test split, anything but its version, split name and pair counts).
 """
 from __future__ import annotations
 
 from functools import cached_property
+from pathlib import Path
 
 import numpy as np
 
 from cw_client.errors import InvalidArgument, NotFound
 from cw_client.modalities import ALL_MODALITIES, MODALITY_SPECS, validate_modalities
 from cw_server.data.difficulty import task_hard_pairs
-from cw_server.data.pairs import BUDGETS, OFFSETS, read_manifest
+from cw_server.data.pairs import BENCHMARK_DIR, BUDGETS, MANIFEST_PATH, OFFSETS, read_manifest, split_of
 from cw_server.service.limits import brief
 from cw_server.tasks.registry import TASKS, make_task
 
@@ -42,11 +44,18 @@ def check_modalities(value) -> tuple[str, ...]:
 
 
 class Catalogue:
-    """Task and benchmark facts, validated lookups with typed errors."""
+    """Task and benchmark facts of the pairs in `directory`, validated lookups with typed errors."""
+
+    def __init__(self, directory: Path = BENCHMARK_DIR) -> None:
+        self.directory = Path(directory)
 
     @cached_property
     def manifest(self) -> dict:
-        return read_manifest()
+        return read_manifest(self.directory / MANIFEST_PATH.name)
+
+    @property
+    def split(self) -> str:
+        return split_of(self.manifest)
 
     @cached_property
     def specs(self) -> dict:
@@ -89,11 +98,11 @@ class Catalogue:
         task = self.task(body.get("task"))
         modalities = ALL_MODALITIES if body.get("modalities") is None else check_modalities(body["modalities"])
         workspace = self.specs[task].workspace
-        hard = task_hard_pairs(task)
+        hard = task_hard_pairs(task, self.directory)
         return {"task": task, "action": self.action_spec(task), "observation": observation_spec(tuple(modalities)),
                 "workspace": {"low": list(workspace.low), "high": list(workspace.high)},
                 "offsets": [{**entry, "hard_pairs": hard[str(entry["offset"])]} for entry in self.offsets(task)]}
 
     def benchmark_info(self) -> dict:
-        return {"version": self.benchmark_version, "offsets": list(OFFSETS),
+        return {"version": self.benchmark_version, "split": self.split, "offsets": list(OFFSETS),
                 "tasks": {task: self.offsets(task) for task in self.specs}}

@@ -41,6 +41,7 @@ class ServerConfig:
     poll_ms: int = 200
     auth_dir: Path | None = None  # CURVE keys (auth.py); None: no authentication
     insecure: bool = False  # allow a non-loopback bind without authentication
+    benchmark_dir: Path | None = None  # pairs that runs and jobs are scored on; None: the shipped dev split
     limits: JobLimits = JobLimits()
     quota: Quota = Quota()
     user_quotas: dict[str, Quota] = field(default_factory=dict)

@@ -1,6 +1,9 @@
 """Checkpoint evaluation jobs: a durable queue on disk and one evaluation process per job.
 
-Each job is a folder state_dir/jobs/<id>/ holding job.json (its state, rewritten
+A job is a checkpoint evaluation or a server-recorded action-stream run (kind "stream",
+played by a session, see cw_server/eval/stream.py); both finish through `_finish`, from the
+same folder layout, so `results` lists them side by side. Each job is a folder
+state_dir/jobs/<id>/ holding job.json (its state, rewritten
 atomically on every transition), checkpoint.tar, and what the evaluation writes there:
 spec.json, episodes.jsonl (appended per chunk), progress.json and metrics_summary.json.
 Jobs run in their own process (`python -m cw_server.service.job_worker FOLDER`), so a
@@ -33,6 +36,7 @@ from cw_server.service.limits import JobLimits, brief, is_int
 PR_SET_PDEATHSIG = 1
 QUEUED, RUNNING, DONE, FAILED, CANCELLED = "queued", "running", "done", "failed", "cancelled"
 FINAL = (DONE, FAILED, CANCELLED)
+CHECKPOINT, STREAM = "checkpoint", "stream"  # a planned checkpoint job; a server-recorded action-stream run
 LOG_TAIL_LINES = 20
 KILL_AFTER_S = 10.0  # a terminated job process still alive after this is killed
 
@@ -43,7 +47,7 @@ class Job:
     name: str
     task: str
     spec: dict
-    checkpoint_sha256: str
+    checkpoint_sha256: str | None  # None for a stream run
     total: int = 0  # episodes the job plays (pairs x seeds)
     state: str = QUEUED
     submitted: str = field(default_factory=now)
@@ -56,6 +60,10 @@ class Job:
     owner: str | None = None  # the user who submitted it (None without authentication)
     published: bool = False  # listed by `results` for everyone, not only its owner
     restarts: int = 0  # automatic restarts after its process died
+    kind: str = CHECKPOINT  # CHECKPOINT: an evaluation process plans; STREAM: a session's client acted
+    split: str = "dev"  # the benchmark split it was scored on
+    benchmark_version: str | None = None
+    modalities: list[str] | None = None  # what a stream run's policy observed (a checkpoint's are in its config)
 
 
 def die_with_parent() -> None:
@@ -70,9 +78,10 @@ def die_with_parent() -> None:
         pass
 
 
-def spec_from_body(body: dict, task: str, threads: int, limits: JobLimits) -> EvaluationSpec:
-    """The evaluation a `submit` body asks for, within `limits`; InvalidArgument for anything
-    malformed or too large."""
+def spec_from_body(body: dict, task: str, threads: int, limits: JobLimits, *,
+                   benchmark: str | None = None) -> EvaluationSpec:
+    """The evaluation a `submit` (or `run_begin`) body asks for, on the pairs in `benchmark`,
+    within `limits`; InvalidArgument for anything malformed or too large."""
     def ints(key: str):
         value = body.get(key)
         if value is None:
@@ -93,7 +102,7 @@ def spec_from_body(body: dict, task: str, threads: int, limits: JobLimits) -> Ev
     if not isinstance(precision, str):
         raise InvalidArgument("rollout_precision must be a string")
     arguments = {"task": task, "pairs_per_offset": pairs, "threads": threads, "rollout_precision": precision,
-                 "name": name}
+                 "name": name, "benchmark": benchmark}
     for key in ("offsets", "seeds"):
         if ints(key) is not None:
             arguments[key] = ints(key)
@@ -124,10 +133,15 @@ class JobQueue:
                 job = Job(**json.loads(path.read_text()))
             except (ValueError, TypeError):
                 continue  # a folder left by a crash before its first record: nothing was promised
-            if job.state == RUNNING:
+            self.jobs[job.id] = job
+            if job.state == RUNNING and job.kind == STREAM:  # its session died with the server
+                if (self.folder(job.id) / "metrics_summary.json").exists():
+                    self._finish(job, DONE, None)
+                else:
+                    self._finish(job, CANCELLED, "the server stopped during the run; the episodes played are kept")
+            elif job.state == RUNNING:
                 job.state = QUEUED  # interrupted by a server stop: resume from its episodes file
                 self._save(job)
-            self.jobs[job.id] = job
 
     def folder(self, job_id: str) -> Path:
         return self.directory / job_id
@@ -138,6 +152,23 @@ class JobQueue:
     def add(self, job: Job) -> None:
         self._save(job)
         self.jobs[job.id] = job
+
+    def begin_run(self, job: Job) -> None:
+        """Record a stream run that a session plays now (no evaluation process)."""
+        job.state, job.started = RUNNING, now()
+        self.add(job)
+
+    def finish_run(self, job_id: str) -> None:
+        """A stream run's session wrote its summary: the job is done (unless cancelled meanwhile)."""
+        job = self.jobs[job_id]
+        if job.state not in FINAL:
+            self._finish(job, DONE, None)
+
+    def abandon_run(self, job_id: str, message: str) -> None:
+        """A stream run whose session ended before its last episode: cancelled, never ranked."""
+        job = self.jobs[job_id]
+        if job.state not in FINAL:
+            self._finish(job, CANCELLED, message)
 
     def _save(self, job: Job) -> None:
         write_json(self.folder(job.id) / "job.json", asdict(job))
@@ -207,7 +238,9 @@ class JobQueue:
         """Finished jobs: published ones for everyone, unpublished ones for their owner."""
         done = [j for j in self.jobs.values() if j.state == DONE and (j.published or may_see(caller, j.owner))]
         done.sort(key=lambda j: (j.finished or "", j.id))
-        return {"results": [{"job": j.id, "name": j.name, "task": j.task, "checkpoint_sha256": j.checkpoint_sha256,
+        return {"results": [{"job": j.id, "name": j.name, "task": j.task, "kind": j.kind,
+                             "checkpoint_sha256": j.checkpoint_sha256, "split": j.split,
+                             "benchmark_version": j.benchmark_version,
                              "success_rate": j.success_rate, "hard_success_rate": j.hard_success_rate,
                              "per_offset": j.per_offset, "finished": j.finished,
                              "owner": j.owner, "published": j.published}
@@ -220,6 +253,8 @@ class JobQueue:
             job.success_rate = summary["overall"]["success_rate"]["mean"]
             job.hard_success_rate = summary["overall"]["hard_success_rate"]["mean"]
             job.per_offset = {o: cell["success_rate"]["mean"] for o, cell in summary["per_offset"].items()}
+            job.split = summary["benchmark"].get("split", job.split)
+            job.benchmark_version = summary["benchmark"]["version"]
         self._save(job)
 
     def tick(self) -> None:
@@ -241,7 +276,8 @@ class JobQueue:
             else:
                 self._finish(job, FAILED, reason)
         self._reap_stopping()
-        queued = sorted((j for j in self.jobs.values() if j.state == QUEUED), key=lambda j: (j.submitted, j.id))
+        queued = sorted((j for j in self.jobs.values() if j.state == QUEUED and j.kind == CHECKPOINT),
+                        key=lambda j: (j.submitted, j.id))
         for job in queued[: max(0, self.parallel - len(self.running) - len(self.stopping))]:
             folder = self.folder(job.id)
             with open(folder / "log.txt", "ab") as log:

@@ -16,8 +16,6 @@ import logging
 import secrets
 import signal
 import time
-from collections import deque
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import zmq
@@ -27,7 +25,6 @@ from cw_client.errors import (
     FailedPrecondition,
     Internal,
     InvalidArgument,
-    NotFound,
     ProtocolError,
     ResourceExhausted,
     Unavailable,
@@ -42,7 +39,6 @@ from cw_client.protocol import (
     pack,
     reply_error,
     reply_ok,
-    unpack,
 )
 from cw_server.service import intake
 from cw_server.service.access import Caller, may_see, object_id
@@ -51,10 +47,12 @@ from cw_server.service.auth import enable_curve, is_loopback
 from cw_server.service.catalogue import Catalogue, check_modalities, observation_spec
 from cw_server.service.config import ServerConfig
 from cw_server.service.intake import Route
-from cw_server.service.jobs import JobQueue
+from cw_server.service.jobs import STREAM, Job, JobQueue, episodes, spec_from_body
 from cw_server.service.limits import brief, is_int
+from cw_server.service.ops import Op, op
 from cw_server.service.quotas import Quotas
 from cw_server.service.replies import Entry, ReplyCache, fingerprint
+from cw_server.service.sessions import Session, Sessions
 from cw_server.service.submissions import Submissions
 from cw_server.service.uploads import UploadStore
 from cw_server.service.workers import Worker
@@ -63,38 +61,12 @@ __all__ = ["Server", "ServerConfig"]
 
 log = logging.getLogger("cw_server.service")
 
-SESSION_OPS = ("reset", "step", "close")
 ZERO_COPY_BYTES = 64 * 1024  # replies this large (observations) go to ZeroMQ without a copy
-# The body fields each op accepts (docs/protocol.md section 5); anything else is refused,
-# so a misspelt option never silently falls back to a default.
-BODY_FIELDS = {
-    "hello": {"client", "protocol"}, "list_tasks": set(), "task_spec": {"task", "modalities"},
-    "benchmark_info": set(), "ping": set(), "open": {"task", "offset", "pair", "modalities", "seed"},
-    "reset": set(), "step": {"action"}, "close": set(), "upload_begin": {"size", "sha256"},
-    "upload_chunk": {"upload", "offset", "data"}, "upload_abort": {"upload"},
-    "submit": {"upload", "task", "pairs_per_offset", "offsets", "seeds", "name", "rollout_precision"},
-    "job_status": {"job"}, "job_result": {"job"}, "cancel": {"job"}, "results": set(),
-    "publish": {"job"}, "unpublish": {"job"},
-}
-REQUIRED_FIELDS = {"step": {"action"}}
 MAX_CLIENT_NAME = 100
 
 
 class InsecureBind(ValueError):
     """A non-loopback address without authentication (and without --insecure)."""
-
-
-@dataclass
-class Session:
-    token: str
-    worker: Worker
-    info: dict  # the open reply body
-    owner: str | None = None
-    touched: float = field(default_factory=time.monotonic)
-    t: int = 0
-    done: bool = False
-    current: tuple | None = None  # (route, request, entry) the worker is handling
-    queue: deque = field(default_factory=deque)  # (route, request, entry) waiting for the worker
 
 
 class Server:
@@ -104,7 +76,10 @@ class Server:
                                "could use this server; pass --auth DIR (CURVE keys) or, on a trusted network, "
                                "--insecure")
         self.config = config
-        self.catalogue = Catalogue()
+        # Runs and jobs are scored on `catalogue` (the --benchmark split); practice sessions
+        # always play the public dev split, so a private test split is never practised on.
+        self.practice = Catalogue()
+        self.catalogue = Catalogue(config.benchmark_dir) if config.benchmark_dir is not None else self.practice
         self.catalogue.specs  # noqa: B018 - build the task table before the first client waits for it
         self.replies = ReplyCache(max_bytes=config.reply_cache_bytes)
         state = Path(config.state_dir)
@@ -114,11 +89,11 @@ class Server:
         self.quotas = Quotas(config.quota, config.user_quotas)
         self.quotas.restore_submissions(self.jobs.jobs.values())
         self.audit = AuditLog(state / "audit.jsonl")
-        self.sessions: dict[str, Session] = {}
-        self.spares: list[Worker] = []
+        self.sessions = Sessions(self._complete, spare_workers=config.spare_workers, on_end=self._session_ended,
+                                 on_run_finished=self._run_finished)
         self.submissions = Submissions(self.catalogue, self.uploads, self.jobs, job_threads=config.job_threads,
-                                       limits=config.limits, quotas=self.quotas, complete=self._complete)
-        self.retired: list[Worker] = []  # closed workers whose processes are still exiting
+                                       limits=config.limits, quotas=self.quotas, complete=self._complete,
+                                       benchmark=self._benchmark_argument())
         self.stopping = False
         self.housekeeping_due = 0.0
         self.context = zmq.Context()
@@ -129,31 +104,51 @@ class Server:
         self.socket.setsockopt(zmq.ROUTER_HANDOVER, 1)  # a client reconnecting with its routing id takes it over
         self.authenticator = enable_curve(self.context, self.socket, config.auth_dir) if config.auth_dir else None
         self.socket.bind(config.bind)
-        self.handlers = {
-            "hello": self.op_hello, "list_tasks": lambda r, c: self.catalogue.list_tasks(),
-            "task_spec": lambda r, c: self.catalogue.task_spec(r["body"]),
-            "benchmark_info": lambda r, c: self.catalogue.benchmark_info(), "ping": self.op_ping,
-            "upload_begin": self.op_upload_begin,
-            "upload_chunk": lambda r, c: self.uploads.chunk(object_id(r["body"], "upload"), r["body"], c),
-            "upload_abort": lambda r, c: self.uploads.abort(object_id(r["body"], "upload"), c),
-            "job_status": lambda r, c: self.jobs.status(object_id(r["body"], "job"), c),
-            "job_result": lambda r, c: self.jobs.result(object_id(r["body"], "job"), c),
-            "cancel": lambda r, c: self.jobs.cancel(object_id(r["body"], "job"), c),
-            "results": lambda r, c: self.jobs.results(c),
-            "publish": lambda r, c: self.jobs.publish(object_id(r["body"], "job"), c, True),
-            "unpublish": lambda r, c: self.jobs.publish(object_id(r["body"], "job"), c, False),
+        self.op_table = self._op_table()
+
+    def _op_table(self) -> dict[str, Op]:
+        """Every op the server implements (docs/protocol.md section 5), one entry each."""
+        jobs, uploads = self.jobs, self.uploads
+
+        def job_op(method):
+            return lambda r, c: method(object_id(r["body"], "job"), c)
+
+        return {
+            "hello": op(self.op_hello, "client protocol"),
+            "list_tasks": op(lambda r, c: self.catalogue.list_tasks()),
+            "task_spec": op(lambda r, c: self.catalogue.task_spec(r["body"]), "task modalities"),
+            "benchmark_info": op(lambda r, c: self.catalogue.benchmark_info()),
+            "ping": op(self.op_ping),
+            "open": op(self.op_open, "task offset pair modalities seed", replies_later=True),
+            "run_begin": op(self.op_run_begin, "task modalities offsets pairs_per_offset name", "task modalities name",
+                            replies_later=True),
+            "reset": op(self.op_session, session=True, replies_later=True),
+            "step": op(self.op_session, "action", "action", session=True, replies_later=True),
+            "close": op(self.op_session, session=True, replies_later=True),
+            "upload_begin": op(self.op_upload_begin, "size sha256"),
+            "upload_chunk": op(lambda r, c: uploads.chunk(object_id(r["body"], "upload"), r["body"], c),
+                               "upload offset data"),
+            "upload_abort": op(lambda r, c: uploads.abort(object_id(r["body"], "upload"), c), "upload"),
+            "submit": op(self.submissions.submit, "upload task pairs_per_offset offsets seeds name rollout_precision",
+                         replies_later=True),
+            "job_status": op(job_op(jobs.status), "job"),
+            "job_result": op(job_op(jobs.result), "job"),
+            "cancel": op(job_op(jobs.cancel), "job"),
+            "results": op(lambda r, c: jobs.results(c)),
+            "publish": op(lambda r, c: jobs.publish(object_id(r["body"], "job"), c, True), "job"),
+            "unpublish": op(lambda r, c: jobs.publish(object_id(r["body"], "job"), c, False), "job"),
         }
-        self.deferred = {"open": self.op_open, "submit": self.submissions.submit,
-                         **{op: self.op_session for op in SESSION_OPS}}
-        if set(self.handlers) | set(self.deferred) != set(BODY_FIELDS):
-            raise RuntimeError("every op in BODY_FIELDS needs exactly one handler")
+
+    def _benchmark_argument(self) -> str | None:
+        """The pairs folder that workers and jobs are told to score on (None: the shipped one)."""
+        return None if self.config.benchmark_dir is None else str(Path(self.config.benchmark_dir).resolve())
 
     # --- the loop ------------------------------------------------------------------------
 
     def serve_forever(self) -> None:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._request_stop)
-        self._refill_spares()
+        self.sessions.refill_spares()
         self.submissions.start()
         log.info("serving protocol %s on %s", PROTOCOL_VERSION, self.config.bind)
         try:
@@ -167,7 +162,7 @@ class Server:
 
     def _workers(self) -> list[Worker]:
         validator = self.submissions.validator
-        return [s.worker for s in self.sessions.values()] + self.spares + ([validator] if validator else [])
+        return self.sessions.workers() + ([validator] if validator else [])
 
     def _poll_once(self) -> None:
         poller = zmq.Poller()
@@ -232,7 +227,7 @@ class Server:
 
     def _dispatch(self, route: Route, request: dict, caller: Caller) -> None:
         token = request["session"]
-        session = self.sessions.get(token) if token is not None else None
+        session = self.sessions.lookup(token) if token is not None else None
         if session is not None and not may_see(caller, session.owner):
             session = None  # another user's session: answered as an unknown one
         key = token if token is not None else caller.cache_table
@@ -261,13 +256,16 @@ class Server:
         if op in AUDITED:
             entry.audit = (caller.user, op, request)
         try:
-            if op not in BODY_FIELDS:
+            entry_of_op = self.op_table.get(op)
+            if entry_of_op is None:
                 raise Unimplemented(f"unknown op {brief(op)}; this server implements {self.ops}")
-            _check_fields(op, request["body"])
-            if op in self.deferred:
-                self.deferred[op](route, request, entry, caller)
+            entry_of_op.check_body(op, request["body"])
+            if entry_of_op.session and token is None:
+                raise InvalidArgument("this op needs the 'session' field of the envelope")
+            if entry_of_op.replies_later:
+                entry_of_op.handler(route, request, entry, caller)
                 return
-            body = self.handlers[op](request, caller)
+            body = entry_of_op.handler(request, caller)
             self._complete(entry, route, pack(reply_ok(request["id"], body)))
         except ProtocolError as error:
             self._complete(entry, route, pack(reply_error(request["id"], error.to_wire())))
@@ -289,7 +287,7 @@ class Server:
 
     @property
     def ops(self) -> list[str]:
-        return sorted(BODY_FIELDS)
+        return sorted(self.op_table)
 
     # --- inline ops ----------------------------------------------------------------------
 
@@ -307,7 +305,7 @@ class Server:
         c = self.config
         quota = self.quotas.of(caller.user)
         return {"server": "contactworld-pybullet", "server_version": __version__, "protocol": PROTOCOL_VERSION,
-                "benchmark": self.catalogue.benchmark_version, "ops": self.ops,
+                "benchmark": self.catalogue.benchmark_version, "split": self.catalogue.split, "ops": self.ops,
                 "user": caller.user, "admin": caller.admin, "authenticated": self.authenticator is not None,
                 "limits": {"max_message_bytes": MAX_MESSAGE_BYTES, "upload_chunk_bytes": c.upload_chunk_bytes,
                            "max_upload_bytes": c.max_upload_bytes, "max_sessions": c.max_sessions,
@@ -320,7 +318,7 @@ class Server:
     def op_ping(self, request: dict, caller: Caller) -> dict:
         body: dict = {"time": time.time()}
         if request["session"] is not None:
-            session = self._session(request["session"], caller)
+            session = self.sessions.get(request["session"], caller)
             session.touched = time.monotonic()
             body["session"] = {"t": session.t, "done": session.done, "idle_timeout_s": self.config.idle_timeout_s}
         return body
@@ -335,138 +333,101 @@ class Server:
 
     # --- sessions ------------------------------------------------------------------------
 
-    def _session(self, token, caller: Caller) -> Session:
-        if token is None:
-            raise InvalidArgument("this op needs the 'session' field of the envelope")
-        session = self.sessions.get(token)
-        if session is None or not may_see(caller, session.owner):
-            raise NotFound(f"no session {brief(token)} (closed, expired or never opened)")
-        return session
-
-    def _refill_spares(self) -> None:
-        while not self.stopping and len(self.spares) < self.config.spare_workers:
-            self.spares.append(Worker("session"))
+    def _check_session_room(self, caller: Caller) -> None:
+        self.quotas.check_sessions(caller.user, self.sessions.held_by(caller.user),
+                                   self.config.session_limit(caller.user))
+        if len(self.sessions) >= self.config.max_sessions:
+            raise ResourceExhausted(f"all {self.config.max_sessions} sessions are in use; close one or retry later")
 
     def op_open(self, route: Route, request: dict, entry: Entry, caller: Caller) -> None:
+        """A practice session on one pair of the public dev split."""
         body = request["body"]
-        task = self.catalogue.task(body.get("task"))
-        offset, pair = self.catalogue.pair(task, body.get("offset"), body.get("pair"))
+        task = self.practice.task(body.get("task"))
+        offset, pair = self.practice.pair(task, body.get("offset"), body.get("pair"))
         modalities = check_modalities(body.get("modalities"))
         seed = body.get("seed", 0)
         if not is_int(seed) or not 0 <= seed < 2**32:
             raise InvalidArgument(f"seed must be an int in [0, 2**32); got {brief(seed)}")
-        held = sum(1 for s in self.sessions.values() if s.owner == caller.user)
-        self.quotas.check_sessions(caller.user, held, self.config.session_limit(caller.user))
-        if len(self.sessions) >= self.config.max_sessions:
-            raise ResourceExhausted(f"all {self.config.max_sessions} sessions are in use; close one or retry later")
-        worker = self.spares.pop(0) if self.spares else Worker("session")
-        self._refill_spares()
+        self._check_session_room(caller)
         token = f"s-{secrets.token_hex(12)}"
         info = {"session": token, "task": task, "offset": offset, "pair": pair, "modalities": list(modalities),
+                "action": self.practice.action_spec(task), "observation": observation_spec(modalities),
+                "idle_timeout_s": self.config.idle_timeout_s, "seed": seed, "split": self.practice.split,
+                "benchmark": self.practice.benchmark_version}
+        inner = {"id": request["id"], "op": "open", "body": {
+            "task": task, "offset": offset, "pair": pair, "modalities": list(modalities), "seed": seed,
+            "benchmark": str(self.practice.directory)}}
+        self.sessions.start(token, info, caller.user, (route, inner, entry))
+
+    def op_run_begin(self, route: Route, request: dict, entry: Entry, caller: Caller) -> None:
+        """A scored action-stream run: the server fixes the pairs, records the episodes and
+        stores the run as a job of kind "stream"."""
+        body = request["body"]
+        task = self.catalogue.task(body.get("task"))
+        if body.get("modalities") is None:
+            raise InvalidArgument("run_begin needs modalities: the observation keys the policy consumes")
+        modalities = check_modalities(body.get("modalities"))
+        spec = spec_from_body(body, task, 1, self.config.limits, benchmark=self._benchmark_argument())
+        if spec.name is None:
+            raise InvalidArgument("run_begin needs a name for the run")
+        self._check_session_room(caller)
+        self.quotas.check_jobs(caller.user, self.jobs.queued_by(caller.user))
+        self.quotas.check_submission(caller.user, task)
+        wire = spec.wire_indices()
+        plan = [[p.offset, wire[p.index]] for p in spec.pairs()]
+        job = Job(id=self.jobs.new_id(), name=spec.name, task=task, spec=spec.to_dict(), checkpoint_sha256=None,
+                  total=episodes(spec), owner=caller.user, kind=STREAM, split=self.catalogue.split,
+                  benchmark_version=self.catalogue.benchmark_version, modalities=list(modalities))
+        self.jobs.begin_run(job)
+        self.quotas.record_submission(caller.user, task)
+        token = f"s-{secrets.token_hex(12)}"
+        info = {"session": token, "job": job.id, "task": task, "name": spec.name, "modalities": list(modalities),
+                "offsets": list(spec.offsets), "pairs_per_offset": spec.pairs_per_offset,
                 "action": self.catalogue.action_spec(task), "observation": observation_spec(modalities),
-                "idle_timeout_s": self.config.idle_timeout_s, "seed": seed}
-        session = Session(token, worker, info, owner=caller.user)
-        self.sessions[token] = session
-        inner = {"id": request["id"], "op": "open", "body": {"task": task, "offset": offset, "pair": pair,
-                                                              "modalities": list(modalities), "seed": seed}}
-        self._forward(session, (route, inner, entry))
+                "idle_timeout_s": self.config.idle_timeout_s, "split": self.catalogue.split,
+                "benchmark": self.catalogue.benchmark_version}
+        submission = {"kind": STREAM, "name": spec.name, "job": job.id, "modalities": list(modalities)}
+        inner = {"id": request["id"], "op": "run_begin", "body": {
+            "task": task, "plan": plan, "modalities": list(modalities), "folder": str(self.jobs.folder(job.id)),
+            "submission": submission, "pairs_per_offset": spec.pairs_per_offset,
+            "benchmark": str(self.catalogue.directory)}}
+        self.sessions.start(token, info, caller.user, (route, inner, entry), run=job.id)
 
     def op_session(self, route: Route, request: dict, entry: Entry, caller: Caller) -> None:
-        session = self._session(request["session"], caller)
-        session.touched = time.monotonic()
+        session = self.sessions.get(request["session"], caller)
         body = request["body"]
-        self._forward(session, (route, {"id": request["id"], "op": request["op"], "body": body}, entry))
-
-    def _forward(self, session: Session, item: tuple) -> None:
-        session.queue.append(item)
-        self._pump(session)
-
-    def _pump(self, session: Session) -> None:
-        if session.current is not None or not session.queue:
-            return
-        session.current = session.queue.popleft()
-        try:
-            session.worker.send(session.current[1])
-        except (OSError, ValueError):
-            self._worker_died(session.worker)
+        self.sessions.forward(session, (route, {"id": request["id"], "op": request["op"], "body": body}, entry))
 
     def _on_worker(self, worker: Worker) -> None:
         if worker is self.submissions.validator:
             self.submissions.on_validator()
-            return
-        received = worker.receive()
-        if received is None:
-            self._worker_died(worker)
-            return
-        header, frame = received
-        if header.get("ready"):
-            return
-        session = next(s for s in self.sessions.values() if s.worker is worker)
-        (route, inner, entry), session.current = session.current, None
-        session.touched = time.monotonic()  # the lease runs from the reply: a slow open is not idle time
-        if inner["op"] == "open":
-            if header.get("ok"):
-                self._complete(entry, route, pack(reply_ok(inner["id"], {**session.info, **unpack(frame)["body"]})))
-            else:
-                self._complete(entry, route, frame)
-                self._end_session(session)
-                return
-        else:
-            self._complete(entry, route, frame)
-        if header.get("ok"):
-            session.t = header.get("t", session.t)
-            session.done = header.get("done", session.done)
-        if header.get("closed"):
-            self._end_session(session)
-        else:
-            self._pump(session)
+        elif self.sessions.owns(worker):
+            self.sessions.on_worker(worker)
 
-    def _worker_died(self, worker: Worker) -> None:
-        if worker in self.spares:
-            self.spares.remove(worker)
-            self._refill_spares()
-            return
-        session = next((s for s in self.sessions.values() if s.worker is worker), None)
-        if session is None:
-            return
-        pending = ([session.current] if session.current else []) + list(session.queue)
-        session.current = None
-        session.queue.clear()
-        for route, inner, entry in pending:
-            error = Internal(f"the simulation worker of session {session.token} died; the session is closed")
-            self._complete(entry, route, pack(reply_error(inner["id"], error.to_wire())))
-        self._end_session(session, "worker_died")
+    def _run_finished(self, session: Session) -> None:
+        """A scored run's last episode ended: its summary is written; finish its job."""
+        if session.run is not None:
+            self.jobs.finish_run(session.run)
 
-    def _end_session(self, session: Session, reason: str | None = None) -> None:
+    def _session_ended(self, session: Session, reason: str | None) -> None:
         if reason is not None:
             self.audit.record(session.owner, "session_end", reason, session=session.token)
-        self.sessions.pop(session.token, None)
         self.replies.retire_session(session.token)
-        session.worker.retire()
-        self.retired.append(session.worker)
-        for route, inner, entry in session.queue:
-            closed = NotFound(f"session {session.token} closed")
-            self._complete(entry, route, pack(reply_error(inner["id"], closed.to_wire())))
-        session.queue.clear()
+        if session.run is not None and not session.run_finished:
+            self.jobs.abandon_run(session.run, f"the run's session ended ({reason or 'closed'}) before its last "
+                                               "episode; the episodes played are kept in its folder")
 
     def _reap(self) -> None:
-        cutoff = time.monotonic() - self.config.idle_timeout_s
-        for session in [s for s in self.sessions.values() if s.touched < cutoff and s.current is None]:
+        for session in self.sessions.reap(self.config.idle_timeout_s):
             log.info("session %s expired", session.token)
-            self._end_session(session, "expired")
         self.uploads.reap(self.config.idle_timeout_s)
-        self.retired = [w for w in self.retired if not w.finished()]
 
     # --- shutdown ------------------------------------------------------------------------
 
     def shutdown(self) -> None:
         log.info("shutting down: %d sessions, %d running jobs", len(self.sessions), len(self.jobs.running))
         self.stopping = True
-        for session in list(self.sessions.values()):
-            self._end_session(session)
-        for worker in self.spares + self.retired:
-            worker.stop(timeout_s=0.5)
-        self.spares.clear()
+        self.sessions.shutdown()
         self.submissions.stop()
         self.jobs.stop()
         self.audit.close()
@@ -475,11 +436,3 @@ class Server:
             self.authenticator.stop()
         self.context.term()
 
-
-def _check_fields(op: str, body: dict) -> None:
-    unknown = set(body) - BODY_FIELDS[op]
-    if unknown:
-        raise InvalidArgument(f"{op} does not take {sorted(unknown)}; its fields are {sorted(BODY_FIELDS[op])}")
-    missing = REQUIRED_FIELDS.get(op, set()) - set(body)
-    if missing:
-        raise InvalidArgument(f"{op} needs {sorted(missing)}")

@@ -28,8 +28,9 @@ Complete = Callable[[Entry, tuple, bytes], None]  # answer a request (and its pa
 
 class Submissions:
     def __init__(self, catalogue: Catalogue, uploads: UploadStore, jobs: JobQueue, *, job_threads: int,
-                 limits: JobLimits, quotas: Quotas, complete: Complete) -> None:
+                 limits: JobLimits, quotas: Quotas, complete: Complete, benchmark: str | None = None) -> None:
         self.catalogue, self.uploads, self.jobs = catalogue, uploads, jobs
+        self.benchmark = benchmark  # the pairs folder jobs are scored on (None: the shipped dev split)
         self.job_threads, self.limits, self.quotas = job_threads, limits, quotas
         self.complete = complete
         self.validator: Worker | None = None
@@ -43,7 +44,8 @@ class Submissions:
         body = request["body"]
         upload_id = object_id(body, "upload")
         task = self.catalogue.task(body.get("task"))
-        spec_from_body(body, task, self.job_threads, self.limits)  # refuse a bad spec before validating anything
+        # refuse a bad spec before validating anything
+        spec_from_body(body, task, self.job_threads, self.limits, benchmark=self.benchmark)
         upload = self.uploads.verify(upload_id, caller)
         if any(item[3] == upload.id for item in self.pending):
             raise FailedPrecondition(f"upload {upload.id} is already being submitted")
@@ -78,11 +80,12 @@ class Submissions:
         task = body["task"]
         if checked["task"] is not None and checked["task"] != task:
             raise InvalidArgument(f"the checkpoint was trained for task {checked['task']!r}, not {task!r}")
-        spec = spec_from_body(body, task, self.job_threads, self.limits)
+        spec = spec_from_body(body, task, self.job_threads, self.limits, benchmark=self.benchmark)
         job_id = self.jobs.new_id()
         self.uploads.take(upload_id, self.jobs.folder(job_id) / "checkpoint.tar")
         job = Job(id=job_id, name=spec.name or checked["checkpoint_sha256"][:12], task=task, spec=spec.to_dict(),
-                  checkpoint_sha256=checked["checkpoint_sha256"], total=episodes(spec), owner=caller.user)
+                  checkpoint_sha256=checked["checkpoint_sha256"], total=episodes(spec), owner=caller.user,
+                  split=self.catalogue.split, benchmark_version=self.catalogue.benchmark_version)
         self.jobs.add(job)
         self.quotas.record_submission(caller.user, task)
         return job

@@ -88,33 +88,40 @@ class Worker:
 
 
 def _session_handler() -> Callable[[dict], tuple[dict, dict]]:
-    from cw_server.eval.stream import EpisodeOver, StreamEpisode
+    """A practice session (`open`) or a scored run (`run_begin`): `cw_server.eval.stream`."""
+    from pathlib import Path
+
+    from cw_server.eval.stream import EpisodeOver, ResetRefused, ScoredRun, StreamEpisode
     from cw_server.sim.controller import ActionError
 
-    episode: list[StreamEpisode] = []
+    played: list[StreamEpisode | ScoredRun] = []
 
     def handle(message: dict) -> tuple[dict, dict]:
         op, body = message["op"], message["body"]
         if op == "open":
-            episode.append(StreamEpisode(body["task"], body["offset"], body["pair"], tuple(body["modalities"]),
-                                         seed=body["seed"]))
-            return {}, {"budget": episode[0].budget}
-        if not episode:
+            played.append(StreamEpisode(body["task"], body["offset"], body["pair"], tuple(body["modalities"]),
+                                        seed=body["seed"], directory=Path(body["benchmark"])))
+            return {}, {"budget": played[0].budget}
+        if op == "run_begin":
+            played.append(ScoredRun(body["task"], [tuple(p) for p in body["plan"]], tuple(body["modalities"]),
+                                    Path(body["folder"]), submission=body["submission"],
+                                    pairs_per_offset=body["pairs_per_offset"], directory=Path(body["benchmark"])))
+            return {}, {"episodes": played[0].episodes}
+        if not played:
             raise FailedPrecondition("the session is not open")
-        current = episode[0]
+        current = played[0]
         try:
             if op == "reset":
                 return {"t": 0, "done": False}, current.reset()
             if op == "step":
                 result = current.step(wire_action(body["action"]))
-                return {"t": result["t"], "done": result["done"]}, result
+                return {"t": result["t"], "done": result["done"],
+                        "run_finished": bool(result.get("run_finished"))}, result
             if op == "close":
-                record = current.wire_record()
-                current.close()
-                return {"closed": True}, {"record": record}
+                return {"closed": True}, current.close()
         except ActionError as error:
             raise InvalidArgument(str(error)) from None
-        except EpisodeOver as error:
+        except (EpisodeOver, ResetRefused) as error:
             raise FailedPrecondition(str(error)) from None
         raise NotFound(f"session workers do not handle {op!r}")
 

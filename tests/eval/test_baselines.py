@@ -4,8 +4,9 @@ from __future__ import annotations
 import numpy as np
 
 from cw_server import make_env
-from cw_server.data.pairs import load_pairs, play_pair
+from cw_server.data.pairs import load_pairs
 from cw_server.eval.baselines import BASELINES
+from cw_server.eval.play import play_pair
 from cw_server.sim.state import SimState
 
 

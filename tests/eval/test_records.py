@@ -11,8 +11,8 @@ from cw_server import make_env
 from cw_server.data.difficulty import initial_errors
 from cw_server.data.pairs import load_pairs
 from cw_server.eval.records import wire_record
+from cw_server.eval.runner import run_pair
 from cw_server.eval.stream import StreamEpisode
-from cw_server.planning.runner import run_pair
 
 TASK = "insertion_usb"
 

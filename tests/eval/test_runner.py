@@ -12,13 +12,13 @@ import torch
 
 from cw_server import make_env
 from cw_server.data.pairs import goal_observation, load_pairs
+from cw_server.eval.records import EpisodeRecord
+from cw_server.eval.runner import run_pair, run_pairs, run_pairs_parallel
 from cw_server.planning.cem import CEMConfig, CEMPlanner
 from cw_server.planning.rollout_eval import latent_prediction_error, prediction_error_from_arrays
-from cw_server.planning.runner import EpisodeRecord, run_pair, run_pairs, run_pairs_parallel
 from cw_server.sim.state import SimState
 from cw_server.tasks.success import pose_errors
-
-from .test_cem import GAIN, PointModel
+from tests.planning.test_cem import GAIN, PointModel
 
 TASK = "insertion_usb"
 SMALL = CEMConfig(samples=24, elites=4, iterations=2, seed=5)

@@ -1,0 +1,61 @@
+"""What every scored run writes, whoever chose its actions: the episodes file, the
+`benchmark` block and the provenance of its metrics summary.
+
+Checkpoint jobs (evaluation.py) and server-recorded action-stream runs (stream.py) write
+their results through these functions into the same job-folder layout, so a stored run
+of either kind is read, listed and ranked alike. The summary itself is
+`cw_client.metrics.summarise_episodes`, the one metrics function. Torch-free: session
+workers write scored runs.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+from cw_server.data.pairs import BENCHMARK_DIR, MANIFEST_PATH, read_manifest, split_of
+from cw_server.provenance import now, software_versions
+
+EPISODES_FILE = "episodes.jsonl"
+SUMMARY_FILE = "metrics_summary.json"
+
+
+def read_episodes(path: Path) -> list[dict]:
+    """Rows of a possibly torn episodes file: a partial last line (killed mid-write) is dropped."""
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            break
+    return rows
+
+
+def append_rows(path: Path, rows: list[dict]) -> None:
+    """Append rows to an episodes file, flushed and fsynced (a kill loses no finished row)."""
+    with open(path, "a") as f:
+        for row in rows:
+            f.write(json.dumps(row) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def benchmark_block(task: str, offsets, pairs_per_offset: int | None, pairs: dict[int, list[int]],
+                    directory: Path = BENCHMARK_DIR) -> dict:
+    """The `benchmark` part of a summary: what exactly was played, on which split and
+    benchmark version."""
+    manifest = read_manifest(directory / MANIFEST_PATH.name)
+    return {"version": manifest["benchmark_version"], "split": split_of(manifest), "task": task,
+            "offsets": [int(o) for o in offsets], "pairs_per_offset": pairs_per_offset,
+            "pairs": {str(o): [int(i) for i in v] for o, v in pairs.items()}}
+
+
+def provenance(started: str, seconds: float, *, threads: int, checkpoint_sha256: str | None = None,
+               directory: Path = BENCHMARK_DIR) -> dict:
+    """Where a summary came from: benchmark and code versions, packages, times."""
+    manifest = read_manifest(directory / MANIFEST_PATH.name)
+    return {"benchmark_version": manifest["benchmark_version"], "split": split_of(manifest),
+            "checkpoint_sha256": checkpoint_sha256, **software_versions("numpy", "pybullet", "torch"),
+            "started": started, "finished": now(), "seconds": float(seconds), "threads": int(threads)}
