@@ -169,7 +169,16 @@ class Client:
         return self.call("open", _present(task=task, offset=int(offset), pair=int(pair),
                                           modalities=_list(modalities), seed=None if seed is None else int(seed)))
 
+    def run_begin(self, task: str, modalities: list[str] | tuple[str, ...], name: str, *,
+                  offsets: list[int] | None = None, pairs_per_offset: int | None = None) -> dict:
+        """Begin a scored action-stream run: the server fixes the pairs and their order, plays
+        them one episode at a time in the returned session and stores the run as job `job`."""
+        return self.call("run_begin", _present(task=task, modalities=_list(modalities), name=name,
+                                               offsets=_list(offsets), pairs_per_offset=pairs_per_offset))
+
     def reset(self, session: str) -> dict:
+        """Practice: restart the pair. Scored run: start the next episode (refused once the
+        current one has been stepped and is not over)."""
         return self.call("reset", session=session)
 
     def step(self, session: str, action: Any) -> dict:

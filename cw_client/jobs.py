@@ -1,9 +1,11 @@
-"""The two ways to be scored: submit a checkpoint as a server job, or stream actions.
+"""The ways to be scored: submit a checkpoint as a server job, or stream actions.
 
-A checkpoint job runs entirely on the server (it plans with the submitted world model); an
-action-stream run plays the benchmark pairs through sessions with a policy of the caller's
-and scores the episode records here, with the same `cw_client.metrics` function the server
-uses, so both kinds of summary are directly comparable.
+A checkpoint job runs entirely on the server (it plans with the submitted world model). A
+scored action-stream run (`play_scored`) is recorded by the server: it fixes the pairs,
+hides the errors until each episode is over, computes the metrics with the same code as a
+checkpoint job and stores the run as a job (kind "stream") that `results` lists beside
+checkpoint jobs. `play_benchmark` plays practice sessions and scores their records here,
+with the same `cw_client.metrics` function: for development, never for a leaderboard.
 """
 from __future__ import annotations
 
@@ -152,6 +154,35 @@ def play_episode(client: Client, task: str, offset: int, pair: int, policy: Poli
         record = env.close()
     assert record is not None, "a session that was reset always has a record"
     return record
+
+
+def play_scored(client: Client, task: str, policy: Policy, *, name: str, modalities: list[str],
+                offsets: list[int] | None = None, pairs_per_offset: int | None = None,
+                on_episode: Callable[[dict], None] | None = None) -> dict:
+    """Play a server-recorded run of TASK with POLICY and return the stored run's metrics
+    summary (its job is `summary["submission"]["job"]`).
+
+    The policy sees (obs, info) with info holding `goal_obs`, `budget`, `t`, `episode`,
+    `offset` and `pair`; no errors or success (the server reveals them when an episode
+    ends). `on_episode` gets each episode's last step: offset, pair, steps, success,
+    final_errors."""
+    run = client.run_begin(task, modalities, name, offsets=offsets, pairs_per_offset=pairs_per_offset)
+    session = run["session"]
+    try:
+        for _ in range(run["episodes"]):
+            reset = client.reset(session)
+            obs = reset["obs"]
+            info = {key: reset[key] for key in ("goal_obs", "budget", "t", "episode", "offset", "pair")}
+            step = {"done": False}
+            while not step["done"]:
+                step = client.step(session, policy(obs, info))
+                obs, info = step["obs"], {**info, "t": step["t"]}
+            if on_episode is not None:
+                on_episode({"offset": info["offset"], "pair": info["pair"], "steps": step["t"],
+                            "success": step["success"], "final_errors": step["errors"]})
+    finally:
+        client.close_session(session)
+    return client.job_result(run["job"])["summary"]
 
 
 def play_benchmark(client: Client, task: str, policy: Policy, *, offsets: list[int] | None = None,

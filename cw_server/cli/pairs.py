@@ -4,6 +4,11 @@ Candidate episodes of all requested tasks run in a pool of `--workers` processes
 pairs do not depend on the worker count. Without `--write` it only compares the rebuilt
 pairs with the shipped files (a reproducibility check); with `--write` it replaces them
 and updates the manifest, which changes the benchmark version whenever any pair changed.
+
+`--split test --seed-file FILE --out DIR` builds a private test split instead: the same
+draw from the secret in FILE (`pair_builder.PairDraw`), written to DIR (pair files and a
+manifest naming the split, without its seeds) for `cw-server serve --benchmark DIR`. Keep
+FILE and DIR on the server: whoever has either can recover the held-out states.
 """
 from __future__ import annotations
 
@@ -11,9 +16,17 @@ import argparse
 import os
 import sys
 import time
+from pathlib import Path
 
-from cw_server.data.pair_builder import PairBuildError, build_pairs
-from cw_server.data.pairs import BenchmarkIntegrityError, load_pairs, write_benchmark
+from cw_server.data.pair_builder import DEV_DRAW, PairBuildError, PairDraw, build_pairs
+from cw_server.data.pairs import (
+    DEV_SPLIT,
+    PAIRS_PER_OFFSET,
+    TEST_SPLIT,
+    BenchmarkIntegrityError,
+    load_pairs,
+    write_benchmark,
+)
 from cw_server.tasks.registry import TASKS, make_task
 
 
@@ -23,6 +36,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1,
                         help="processes running candidate episodes (default: one per CPU)")
     parser.add_argument("--write", action="store_true", help="replace the shipped pair files and manifest")
+    parser.add_argument("--split", choices=[DEV_SPLIT, TEST_SPLIT], default=DEV_SPLIT,
+                        help="dev: the shipped public pairs; test: a private split drawn from --seed-file into --out")
+    parser.add_argument("--seed-file", type=Path, help="the test split's secret (at least 16 bytes)")
+    parser.add_argument("--out", type=Path, help="where the test split is written")
+    parser.add_argument("--pairs-per-offset", type=int, default=PAIRS_PER_OFFSET,
+                        help=f"pairs per goal offset (default {PAIRS_PER_OFFSET}; fewer only for a test split)")
 
 
 def _printer(every_s: float = 10.0):
@@ -45,19 +64,44 @@ def _compare(task_id: str, sha256: str) -> str:
     return "identical to the shipped file" if shipped == sha256 else "DIFFERS from the shipped file"
 
 
+def _draw(args: argparse.Namespace) -> PairDraw:
+    """The split's draw, after checking that the options fit it."""
+    if args.split == DEV_SPLIT:
+        if args.seed_file is not None or args.out is not None or args.pairs_per_offset != PAIRS_PER_OFFSET:
+            raise ValueError("--seed-file, --out and --pairs-per-offset build a test split: add --split test")
+        return DEV_DRAW
+    if args.seed_file is None or args.out is None or args.write:
+        raise ValueError("--split test needs --seed-file FILE and --out DIR (and never --write: the shipped "
+                         "files are the public dev split)")
+    if args.pairs_per_offset < 1:
+        raise ValueError(f"--pairs-per-offset must be >= 1; got {args.pairs_per_offset}")
+    return PairDraw.from_secret(args.seed_file.read_bytes())
+
+
 def run(args: argparse.Namespace) -> int:
     task_ids = sorted(TASKS) if args.tasks == "all" else [t.strip() for t in args.tasks.split(",")]
     unknown = [t for t in task_ids if t not in TASKS]
     if unknown:
         print(f"unknown tasks: {unknown}", file=sys.stderr)
         return 2
+    try:
+        draw = _draw(args)
+    except (ValueError, OSError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     start = time.perf_counter()
     try:
         draws = build_pairs(task_ids, {t: make_task(t).spec.action_dim for t in task_ids}, args.workers,
-                            progress=_printer())
+                            pairs_per_offset=args.pairs_per_offset, progress=_printer(), draw=draw)
     except PairBuildError as error:
         print(f"error: {error}", file=sys.stderr)
         return 1
+    if not draw.public:
+        manifest = write_benchmark({t: (d.pairs(), d.manifest_entry()) for t, d in draws.items()}, args.out,
+                                   split=TEST_SPLIT, pair_draw_seed=None)
+        print(f"wrote the {TEST_SPLIT} split of {len(draws)} tasks to {args.out} in "
+              f"{time.perf_counter() - start:.0f} s; benchmark version {manifest['benchmark_version']}")
+        return 0
     built, mismatched = {}, []
     for task_id, draw in draws.items():
         pairs, entry = draw.pairs(), draw.manifest_entry()

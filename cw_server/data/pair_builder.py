@@ -14,9 +14,17 @@ seed order, so every pair of an offset comes from a different episode.
 
 Every candidate episode is a pure function of (task, seed), so the pairs are the same for
 any number of worker processes; workers only change how many candidates run at once.
+
+Splits (`PairDraw`): the shipped pairs are the public `dev` split, drawn from the documented
+held-out seeds and PAIR_DRAW_SEED as above. A private `test` split draws the same way from
+a secret (`PairDraw.from_secret`, the contents of a seed file): its candidate episode seeds
+and its start draw are derived from the secret, in a seed range of their own
+(TEST_SEED_BASE and up, above the training and dev ranges), and its manifest records
+neither, so nobody without the secret can regenerate its episodes.
 """
 from __future__ import annotations
 
+import hashlib
 import multiprocessing
 import os
 from collections.abc import Callable
@@ -25,7 +33,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cw_server.data.pairs import BUDGETS, EXPERT_NOISE, OFFSETS, PAIR_DRAW_SEED, PAIRS_PER_OFFSET, TaskPairs
+from cw_server.data.pairs import (
+    BUDGETS,
+    DEV_SPLIT,
+    EXPERT_NOISE,
+    OFFSETS,
+    PAIR_DRAW_SEED,
+    PAIRS_PER_OFFSET,
+    TEST_SPLIT,
+    TaskPairs,
+)
 from cw_server.data.rollout import run_expert_episode
 from cw_server.data.splits import Split, episode_seed
 from cw_server.env import ContactWorldEnv, make_env
@@ -33,6 +50,48 @@ from cw_server.sim.state import SimState
 from cw_server.tasks.success import success
 
 MAX_CANDIDATE_EPISODES = 400  # per task: beyond this the build stops with an error
+TEST_SEED_BASE = 2_000_000  # test-split episode seeds lie in [TEST_SEED_BASE, TEST_SEED_BASE + 2**30)
+MIN_SECRET_BYTES = 16
+
+
+@dataclass(frozen=True)
+class PairDraw:
+    """Where a split's candidate episodes and pair starts come from: the documented dev
+    seeds, or (with `secret`) the private test split's."""
+
+    split: str = DEV_SPLIT
+    secret: bytes | None = None
+
+    @classmethod
+    def from_secret(cls, secret: bytes) -> PairDraw:
+        secret = secret.strip()
+        if len(secret) < MIN_SECRET_BYTES:
+            raise ValueError(f"the seed file must hold at least {MIN_SECRET_BYTES} bytes of secret; "
+                             f"it holds {len(secret)} (e.g. `head -c 32 /dev/urandom | base64 > FILE`)")
+        return cls(TEST_SPLIT, secret)
+
+    def _derived(self, *words: object) -> int:
+        assert self.secret is not None
+        text = b"|".join([self.secret, *(str(w).encode() for w in words)])
+        return int.from_bytes(hashlib.sha256(text).digest()[:8], "little")
+
+    def episode_seed(self, index: int) -> int:
+        """Seed of candidate episode `index` of the split."""
+        if self.secret is None:
+            return episode_seed(Split.HELDOUT, index)
+        return TEST_SEED_BASE + self._derived("episode", index) % 2**30
+
+    @property
+    def start_seed(self) -> int:
+        """The seed of the start draw (`draw_start`)."""
+        return PAIR_DRAW_SEED if self.secret is None else self._derived("start")
+
+    @property
+    def public(self) -> bool:
+        return self.secret is None
+
+
+DEV_DRAW = PairDraw()
 
 
 class PairBuildError(RuntimeError):
@@ -61,9 +120,9 @@ class CandidateEpisode:
     pairs: dict[int, PairCandidate]  # offsets the episode is long enough for (completed episodes only)
 
 
-def draw_start(seed: int, offset: int, steps: int) -> int:
+def draw_start(seed: int, offset: int, steps: int, start_seed: int = PAIR_DRAW_SEED) -> int:
     """The documented draw: uniform among the episode's starts whose goal lies in it."""
-    return int(np.random.default_rng([PAIR_DRAW_SEED, offset, seed]).integers(0, steps - offset + 1))
+    return int(np.random.default_rng([start_seed, offset, seed]).integers(0, steps - offset + 1))
 
 
 def replay(env: ContactWorldEnv, initial: SimState, actions: np.ndarray) -> SimState:
@@ -83,17 +142,17 @@ def _env(task_id: str) -> ContactWorldEnv:
     return _ENVS[task_id]
 
 
-def run_candidate(task_id: str, index: int) -> CandidateEpisode:
-    """Candidate episode `index` of a task and the pair it offers for each offset."""
+def run_candidate(task_id: str, index: int, draw: PairDraw = DEV_DRAW) -> CandidateEpisode:
+    """Candidate episode `index` of a task's split and the pair it offers for each offset."""
     env = _env(task_id)
-    seed = episode_seed(Split.HELDOUT, index)
+    seed = draw.episode_seed(index)
     episode = run_expert_episode(env, seed, EXPERT_NOISE, env.task.spec.max_episode_steps)
     pairs: dict[int, PairCandidate] = {}
     if episode.completed:
         for offset in OFFSETS:
             if episode.steps < offset:
                 continue
-            start = draw_start(seed, offset, episode.steps)
+            start = draw_start(seed, offset, episode.steps, draw.start_seed)
             initial = episode.states[start]
             actions = np.stack(episode.actions[start:start + offset]).astype(np.float32)
             goal = replay(env, initial, actions)
@@ -109,6 +168,7 @@ class TaskDraw:
     task_id: str
     action_dim: int
     pairs_per_offset: int = PAIRS_PER_OFFSET
+    draw: PairDraw = DEV_DRAW
     results: dict[int, CandidateEpisode] = field(default_factory=dict)
     submitted: int = 0  # candidates 0 .. submitted-1 have been handed out
 
@@ -169,12 +229,13 @@ class TaskDraw:
         _, spanned = self.selection()
         episodes = [self.results[i] for i in range(spanned) if self.results[i].completed]
         lengths = [e.steps for e in episodes]
+        seeds = {"candidate_seeds": [self.draw.episode_seed(0), self.draw.episode_seed(spanned - 1)],
+                 "heldout_seeds": [e.seed for e in episodes]} if self.draw.public else {}
         return {
             "sha256": pairs.sha256,
             "pairs_per_offset": {str(o): int((pairs.arrays["offset"] == o).sum()) for o in OFFSETS},
-            "candidate_seeds": [episode_seed(Split.HELDOUT, 0), episode_seed(Split.HELDOUT, spanned - 1)],
             "heldout_episodes": len(episodes),
-            "heldout_seeds": [e.seed for e in episodes],
+            **seeds,
             "solved_at_start_rejected": {str(o): sum(o in e.pairs and e.pairs[o].solved_at_start for e in episodes)
                                          for o in OFFSETS},
             "too_short": {str(o): sum(e.steps < o for e in episodes) for o in OFFSETS},
@@ -191,16 +252,16 @@ def _status(draw: TaskDraw) -> str:
 
 def build_pairs(task_ids: list[str], action_dims: dict[str, int], workers: int | None = None,
                 pairs_per_offset: int = PAIRS_PER_OFFSET,
-                progress: Callable[[str], None] = lambda line: None) -> dict[str, TaskDraw]:
+                progress: Callable[[str], None] = lambda line: None, draw: PairDraw = DEV_DRAW) -> dict[str, TaskDraw]:
     """Run candidate episodes of every task across `workers` processes (default: one per
-    CPU) until each task has `pairs_per_offset` pairs for every offset."""
+    CPU) until each task has `pairs_per_offset` pairs for every offset of `draw`'s split."""
     workers = workers or os.cpu_count() or 1
-    draws = {t: TaskDraw(t, action_dims[t], pairs_per_offset) for t in task_ids}
+    draws = {t: TaskDraw(t, action_dims[t], pairs_per_offset, draw) for t in task_ids}
     if workers == 1:
         for draw in draws.values():
             while not draw.done:
                 _check_cap(draw)
-                draw.add(run_candidate(draw.task_id, draw.submitted))
+                draw.add(run_candidate(draw.task_id, draw.submitted, draw.draw))
                 draw.submitted += 1
                 progress(_status(draw))
         return draws
@@ -230,7 +291,7 @@ def _submit(pool: ProcessPoolExecutor, draws: dict[str, TaskDraw], running: dict
             if len(running) >= capacity:
                 return
             _check_cap(draw)
-            running[pool.submit(run_candidate, draw.task_id, draw.submitted)] = draw
+            running[pool.submit(run_candidate, draw.task_id, draw.submitted, draw.draw)] = draw
             draw.submitted += 1
 
 
