@@ -72,7 +72,19 @@ class Catalogue:
             raise NotFound(f"no task {brief(value)}; known: {sorted(self.specs)}")
         return value
 
+    def scored_task(self, value) -> str:
+        """`task` checked, and checked to have pairs in this benchmark (a test split may hold
+        only some tasks)."""
+        task = self.task(value)
+        if task not in self.manifest["tasks"]:
+            raise NotFound(f"the {self.split} split ({self.benchmark_version}) has no pairs for task {task!r}; "
+                           f"it has {sorted(self.manifest['tasks'])}")
+        return task
+
     def offsets(self, task: str) -> list[dict]:
+        """Offsets with budgets and pair counts; none for a task the benchmark has no pairs for."""
+        if task not in self.manifest["tasks"]:
+            return []
         counts = self.manifest["tasks"][task]["pairs_per_offset"]
         return [{"offset": o, "budget": BUDGETS[o], "pairs": int(counts[str(o)])} for o in OFFSETS]
 
@@ -80,7 +92,7 @@ class Catalogue:
         """(offset, pair index) checked against the benchmark's counts."""
         if not isinstance(offset, int) or isinstance(offset, bool) or offset not in OFFSETS:
             raise InvalidArgument(f"offset must be one of {list(OFFSETS)}; got {brief(offset)}")
-        count = int(self.manifest["tasks"][task]["pairs_per_offset"][str(offset)])
+        count = int(self.manifest["tasks"][self.scored_task(task)]["pairs_per_offset"][str(offset)])
         if not isinstance(pair, int) or isinstance(pair, bool) or not 0 <= pair < count:
             raise InvalidArgument(f"pair must be an int in [0, {count}); got {brief(pair)}")
         return offset, pair
@@ -105,4 +117,4 @@ class Catalogue:
 
     def benchmark_info(self) -> dict:
         return {"version": self.benchmark_version, "split": self.split, "offsets": list(OFFSETS),
-                "tasks": {task: self.offsets(task) for task in self.specs}}
+                "tasks": {task: self.offsets(task) for task in self.specs if task in self.manifest["tasks"]}}

@@ -363,7 +363,7 @@ class Server:
         """A scored action-stream run: the server fixes the pairs, records the episodes and
         stores the run as a job of kind "stream"."""
         body = request["body"]
-        task = self.catalogue.task(body.get("task"))
+        task = self.catalogue.scored_task(body.get("task"))
         if body.get("modalities") is None:
             raise InvalidArgument("run_begin needs modalities: the observation keys the policy consumes")
         modalities = check_modalities(body.get("modalities"))

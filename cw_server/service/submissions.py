@@ -43,7 +43,7 @@ class Submissions:
         """Check what can be checked here, then hand the file to the validator."""
         body = request["body"]
         upload_id = object_id(body, "upload")
-        task = self.catalogue.task(body.get("task"))
+        task = self.catalogue.scored_task(body.get("task"))
         # refuse a bad spec before validating anything
         spec_from_body(body, task, self.job_threads, self.limits, benchmark=self.benchmark)
         upload = self.uploads.verify(upload_id, caller)

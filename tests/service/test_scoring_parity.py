@@ -57,3 +57,37 @@ def test_an_action_stream_is_scored_by_the_same_code_into_the_same_record(client
     # and the summary is exactly the standard function of its records
     again = summarise_episodes(streamed["episodes"], submission=streamed["submission"], benchmark=streamed["benchmark"])
     assert again["per_offset"] == streamed["per_offset"] and again["overall"] == streamed["overall"]
+
+
+PLANNER_ONLY = {"planning_cost", "plan_ms_median"}
+
+
+def _replayed(client, record: dict, *, scored: bool) -> dict:
+    """`record`'s actions played again through a practice session or a one-pair scored run."""
+    if scored:
+        run = client.run_begin(REFERENCE_TASK, ["pointcloud"], "parity", offsets=[record["offset"]],
+                               pairs_per_offset=record["pair"] + 1)
+        session, skip = run["session"], record["pair"]
+    else:
+        session = client.open_session(REFERENCE_TASK, record["offset"], record["pair"], seed=record["seed"])["session"]
+        skip = 0
+    try:
+        for _ in range(skip):  # earlier pairs of the run: played out with zeros
+            client.reset(session)
+            while not client.step(session, np.zeros(6))["done"]:
+                pass
+        client.reset(session)
+        for action in record["actions"]:
+            client.step(session, np.asarray(action, np.float32))
+    finally:
+        closed = client.close_session(session)
+    return closed["record"]
+
+
+@pytest.mark.parametrize("scored", [False, True], ids=["practice", "scored-run"])
+def test_a_jobs_actions_replayed_through_a_session_give_the_same_record(client, job_summaries, scored):
+    planned = job_summaries[0]["episodes"][1]
+    replayed = _replayed(client, planned, scored=scored)
+    assert {k: v for k, v in replayed.items() if k not in PLANNER_ONLY} == {
+        k: v for k, v in planned.items() if k not in PLANNER_ONLY}
+    assert planned["planning_cost"] is not None and replayed["planning_cost"] is None
