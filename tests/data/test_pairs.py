@@ -21,12 +21,12 @@ from cw_server.data.pairs import (
     BenchmarkIntegrityError,
     load_pairs,
     pair_path,
-    play_pair,
     read_manifest,
     write_benchmark,
 )
 from cw_server.data.rollout import run_expert_episode
 from cw_server.data.splits import HELDOUT_SEED_BASE
+from cw_server.eval.play import play_pair, replay_actions
 from cw_server.sim.state import SimState
 
 SHIPPED = sorted(read_manifest()["tasks"])
@@ -66,9 +66,8 @@ def test_a_few_pairs_replay_to_success(task_id):
     env = make_env(task_id)
     try:
         for pair in pairs.with_offset(12)[:2]:
-            solved, _ = play_pair(env, pair, lambda t, pair=pair: pair.actions[min(t, pair.offset - 1)],
-                                    steps=pair.offset)
-            assert solved, f"pair {pair.index}"
+            record = play_pair(env, pair, replay_actions(pair), steps=pair.offset)
+            assert record.success and record.steps <= pair.offset, f"pair {pair.index}"
     finally:
         env.close()
 
