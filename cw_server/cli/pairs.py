@@ -85,18 +85,18 @@ def run(args: argparse.Namespace) -> int:
         print(f"unknown tasks: {unknown}", file=sys.stderr)
         return 2
     try:
-        draw = _draw(args)
+        source = _draw(args)
     except (ValueError, OSError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     start = time.perf_counter()
     try:
         draws = build_pairs(task_ids, {t: make_task(t).spec.action_dim for t in task_ids}, args.workers,
-                            pairs_per_offset=args.pairs_per_offset, progress=_printer(), draw=draw)
+                            pairs_per_offset=args.pairs_per_offset, progress=_printer(), source=source)
     except PairBuildError as error:
         print(f"error: {error}", file=sys.stderr)
         return 1
-    if not draw.public:
+    if not source.public:
         manifest = write_benchmark({t: (d.pairs(), d.manifest_entry()) for t, d in draws.items()}, args.out,
                                    split=TEST_SPLIT, pair_draw_seed=None)
         print(f"wrote the {TEST_SPLIT} split of {len(draws)} tasks to {args.out} in "

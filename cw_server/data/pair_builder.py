@@ -252,11 +252,12 @@ def _status(draw: TaskDraw) -> str:
 
 def build_pairs(task_ids: list[str], action_dims: dict[str, int], workers: int | None = None,
                 pairs_per_offset: int = PAIRS_PER_OFFSET,
-                progress: Callable[[str], None] = lambda line: None, draw: PairDraw = DEV_DRAW) -> dict[str, TaskDraw]:
+                progress: Callable[[str], None] = lambda line: None,
+                source: PairDraw = DEV_DRAW) -> dict[str, TaskDraw]:
     """Run candidate episodes of every task across `workers` processes (default: one per
-    CPU) until each task has `pairs_per_offset` pairs for every offset of `draw`'s split."""
+    CPU) until each task has `pairs_per_offset` pairs for every offset of `source`'s split."""
     workers = workers or os.cpu_count() or 1
-    draws = {t: TaskDraw(t, action_dims[t], pairs_per_offset, draw) for t in task_ids}
+    draws = {t: TaskDraw(t, action_dims[t], pairs_per_offset, source) for t in task_ids}
     if workers == 1:
         for draw in draws.values():
             while not draw.done:

@@ -148,7 +148,7 @@ class ScoredRun:
     def reset(self) -> dict:
         """Start the next episode (or restart the current one before its first step)."""
         current = self.current
-        if current is not None and current.stepped and not current.record.done:
+        if current is not None and current.record is not None and current.stepped and not current.record.done:
             raise ResetRefused(f"episode {len(self.records)} of this scored run has been stepped "
                                f"(t = {current.record.steps}) and is not over: it cannot be reset")
         if current is None or current.stepped:
@@ -168,6 +168,7 @@ class ScoredRun:
         if not reply["done"]:
             return {"obs": reply["obs"], "t": reply["t"], "done": False, **where}
         record = self.current.wire_record()
+        assert record is not None, "a stepped episode has a record"
         self.records.append(record)
         append_rows(self.folder / EPISODES_FILE, [{"unit": 0, "record": record}])
         write_json(self.folder / "progress.json", {"done": len(self.records), "total": self.episodes})

@@ -14,7 +14,8 @@ import msgpack
 
 from cw_server.provenance import now
 
-AUDITED = frozenset(("open", "close", "upload_begin", "upload_abort", "submit", "cancel", "publish", "unpublish"))
+AUDITED = frozenset(("open", "run_begin", "close", "upload_begin", "upload_abort", "submit", "cancel", "publish",
+                     "unpublish"))
 OBJECT_FIELDS = ("session", "upload", "job")
 
 

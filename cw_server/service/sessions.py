@@ -18,11 +18,12 @@ from dataclasses import dataclass, field
 from cw_client.errors import Internal, InvalidArgument, NotFound
 from cw_client.protocol import pack, reply_error, reply_ok, unpack
 from cw_server.service.access import Caller, may_see
+from cw_server.service.intake import Route
 from cw_server.service.limits import brief
 from cw_server.service.replies import Entry
 from cw_server.service.workers import Worker
 
-Complete = Callable[[Entry, object, bytes], None]  # answer a request (and its parked retries)
+Complete = Callable[[Entry, Route, bytes], None]  # answer a request (and its parked retries)
 
 
 @dataclass
@@ -115,7 +116,7 @@ class Sessions:
             return
         header, frame = received
         session = self.by_worker.get(worker)
-        if header.get("ready") or session is None:
+        if header.get("ready") or session is None or session.current is None:
             return
         (route, inner, entry), session.current = session.current, None
         session.touched = time.monotonic()  # the lease runs from the reply: a slow open is not idle time

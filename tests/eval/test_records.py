@@ -78,3 +78,15 @@ def test_the_hard_flag_and_initial_errors_match_the_pairs_stored_states(offset, 
     stored = initial_errors(pairs.with_offset(offset)[index])
     assert record["initial_errors"] == pytest.approx(stored.as_dict(), abs=1e-9)
     assert record["hard"] == stored.hard
+
+
+def test_the_session_side_of_evaluation_imports_no_torch():
+    """What a session worker imports (records, practice sessions, scored runs) needs no torch;
+    tests/service/test_scored_runs.py checks the live workers' memory maps too."""
+    import subprocess
+    import sys
+
+    code = ("import sys; import cw_server.service.workers as w; w._session_handler(); "
+            "import cw_server.eval.stream, cw_server.eval.records, cw_server.eval.play; "
+            "sys.exit(3 if 'torch' in sys.modules else 0)")
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True).returncode == 0
