@@ -1,8 +1,10 @@
 """The evaluation server: one ROUTER socket, a poll loop, work in worker processes.
 
-The loop never simulates. Cheap ops (hello, catalogue, jobs, uploads) are answered
-inline; session ops go to the session's own worker process, checkpoint validation to a
-validator process, evaluations to job processes (jobs.py). Every request gets exactly one
+The loop never simulates. Every op has one entry in the op table (ops.py: its fields, the
+required ones, its handler, whether it needs a session). Cheap ops (hello, catalogue,
+jobs, uploads) are answered inline; session ops go to the session's own worker process
+(sessions.py routes them: practice sessions from `open`, scored runs from `run_begin`),
+checkpoint validation to a validator process, evaluations to job processes (jobs.py). Every request gets exactly one
 reply; anything a client sends, however broken, ends as a typed error reply and never
 as an exception in the loop (intake.py bounds the decoding work per frame). Replies are
 cached by request id per client (replies.py), so retries are safe. Under CURVE (auth.py)
