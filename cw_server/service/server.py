@@ -49,7 +49,7 @@ from cw_server.service.auth import enable_curve, is_loopback
 from cw_server.service.catalogue import Catalogue, check_modalities, observation_spec
 from cw_server.service.config import ServerConfig
 from cw_server.service.intake import Route
-from cw_server.service.jobs import STREAM, Job, JobQueue, episodes, spec_from_body
+from cw_server.service.jobs import STREAM, Job, JobQueue, spec_from_body
 from cw_server.service.limits import brief, is_int
 from cw_server.service.ops import Op, op
 from cw_server.service.quotas import Quotas
@@ -378,7 +378,7 @@ class Server:
         wire = spec.wire_indices()
         plan = [[p.offset, wire[p.index]] for p in spec.pairs()]
         job = Job(id=self.jobs.new_id(), name=spec.name, task=task, spec=spec.to_dict(), checkpoint_sha256=None,
-                  total=episodes(spec), owner=caller.user, kind=STREAM, split=self.catalogue.split,
+                  total=len(plan), owner=caller.user, kind=STREAM, split=self.catalogue.split,
                   benchmark_version=self.catalogue.benchmark_version, modalities=list(modalities))
         self.jobs.begin_run(job)
         self.quotas.record_submission(caller.user, task)
