@@ -30,17 +30,23 @@ from pathlib import Path
 
 from cw_client.jsonfile import write_json
 from cw_client.metrics import summarise_episodes
-from cw_server.data.pairs import read_manifest
 from cw_server.eval.backends.base import Backend, EpisodeKey, Work, episode_key
 from cw_server.eval.backends.local import LocalBackend
 from cw_server.eval.spec import EvaluationSpec
+from cw_server.eval.summary import (
+    EPISODES_FILE,
+    SUMMARY_FILE,
+    append_rows,
+    benchmark_block,
+    cut_torn_tail,
+    provenance,
+    read_episodes,
+)
 from cw_server.model.kinds import load_world_model
 from cw_server.model.onnx.format import FORMAT as ONNX_FORMAT
 from cw_server.planning.cem import CEMConfig
-from cw_server.provenance import now, package_version, software_versions
+from cw_server.provenance import now, package_version
 
-EPISODES_FILE = "episodes.jsonl"
-SUMMARY_FILE = "metrics_summary.json"
 SPEC_FILE = "spec.json"
 
 
@@ -49,39 +55,6 @@ class Progress:
     done: int
     total: int
     last: dict | None = field(default=None)
-
-
-def _read_episodes(path: Path) -> list[dict]:
-    """Rows of a possibly torn episodes file: a partial last line (killed mid-write) is dropped."""
-    if not path.exists():
-        return []
-    rows = []
-    for line in path.read_text().splitlines():
-        try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:
-            break
-    return rows
-
-
-def _cut_torn_tail(path: Path) -> None:
-    """Drop a last line without its newline (a kill mid-write), so the next append starts a
-    line of its own instead of gluing a good row onto the torn one."""
-    if not path.exists():
-        return
-    data = path.read_bytes()
-    if data and not data.endswith(b"\n"):
-        with open(path, "r+b") as f:
-            f.truncate(data.rfind(b"\n") + 1)
-            os.fsync(f.fileno())
-
-
-def _append_rows(path: Path, rows: list[dict]) -> None:
-    with open(path, "a") as f:
-        for row in rows:
-            f.write(json.dumps(row) + "\n")
-        f.flush()
-        os.fsync(f.fileno())
 
 
 def _prepare_folder(out_dir: Path, spec: EvaluationSpec, sha256: str, job: str) -> dict[EpisodeKey, dict]:
@@ -94,8 +67,8 @@ def _prepare_folder(out_dir: Path, spec: EvaluationSpec, sha256: str, job: str) 
             raise ValueError(f"{out_dir} holds an evaluation of another spec or checkpoint; use a new folder")
     else:
         write_json(spec_path, identity)
-    _cut_torn_tail(out_dir / EPISODES_FILE)
-    return {episode_key(job, row["record"]): row["record"] for row in _read_episodes(out_dir / EPISODES_FILE)}
+    cut_torn_tail(out_dir / EPISODES_FILE)
+    return {episode_key(job, row["record"]): row["record"] for row in read_episodes(out_dir / EPISODES_FILE)}
 
 
 def evaluate_checkpoint(checkpoint: str | os.PathLike, spec: EvaluationSpec, out_dir: Path | None = None, *,
@@ -107,7 +80,7 @@ def evaluate_checkpoint(checkpoint: str | os.PathLike, spec: EvaluationSpec, out
     work in episode keys (default: the checkpoint's digest). Returns None when
     `should_stop()` turned true between chunks (cancelled); raises ChunkFailed when a
     chunk could not be played within the backend's retries."""
-    loaded = load_world_model(checkpoint, threads=spec.threads)  # validated here, once, whatever plays the episodes
+    loaded = load_world_model(checkpoint, threads=spec.threads)  # validated once, wherever episodes play
     if loaded.task is not None and loaded.task != spec.task:
         raise ValueError(f"the checkpoint was trained for task {loaded.task!r}, not {spec.task!r}")
     job = job or loaded.sha256[:12]
@@ -128,7 +101,7 @@ def evaluate_checkpoint(checkpoint: str | os.PathLike, spec: EvaluationSpec, out
         for result in results:
             fresh = {episode_key(job, r): r for r in result.records if episode_key(job, r) not in episodes}
             if out_dir is not None and fresh:
-                _append_rows(out_dir / EPISODES_FILE, [{"unit": result.unit, "record": r} for r in fresh.values()])
+                append_rows(out_dir / EPISODES_FILE, [{"unit": result.unit, "record": r} for r in fresh.values()])
             episodes.update(fresh)
             if on_progress is not None:
                 on_progress(Progress(done=len(episodes), total=total, last=result.records[-1]))
@@ -141,27 +114,16 @@ def evaluate_checkpoint(checkpoint: str | os.PathLike, spec: EvaluationSpec, out
         records,
         submission={"kind": "checkpoint", "name": spec.name or loaded.sha256[:12], "checkpoint_sha256": loaded.sha256},
         benchmark=benchmark_block(spec.task, spec.offsets, spec.pairs_per_offset,
-                                  {o: [wire[p.index] for p in spec.pairs() if p.offset == o] for o in spec.offsets}))
+                                  {o: [wire[p.index] for p in spec.pairs() if p.offset == o] for o in spec.offsets},
+                                  spec.directory))
     summary["planner"] = {**CEMConfig(rollout_precision=spec.rollout_precision).to_dict(), "seeds": list(spec.seeds),
                           "envs": spec.envs, "threads": spec.threads}
     summary["provenance"] = {**provenance(started, time.perf_counter() - clock, checkpoint_sha256=loaded.sha256,
-                                          threads=spec.threads), "backend": backend.describe()}
+                                          threads=spec.threads, directory=spec.directory),
+                             "backend": backend.describe()}
     summary["provenance"]["checkpoint_format"] = loaded.metadata["format"]
     if loaded.metadata["format"] == ONNX_FORMAT:  # the runtime that executed the submitted graphs
         summary["provenance"]["onnxruntime"] = package_version("onnxruntime")
     if out_dir is not None:
         write_json(out_dir / SUMMARY_FILE, summary)
     return summary
-
-
-def benchmark_block(task: str, offsets, pairs_per_offset: int | None, pairs: dict[int, list[int]]) -> dict:
-    """The `benchmark` part of a summary: what exactly was played."""
-    return {"version": read_manifest()["benchmark_version"], "task": task, "offsets": [int(o) for o in offsets],
-            "pairs_per_offset": pairs_per_offset, "pairs": {str(o): [int(i) for i in v] for o, v in pairs.items()}}
-
-
-def provenance(started: str, seconds: float, *, threads: int, checkpoint_sha256: str | None = None) -> dict:
-    """Where a summary came from: benchmark and code versions, packages, times."""
-    return {"benchmark_version": read_manifest()["benchmark_version"], "checkpoint_sha256": checkpoint_sha256,
-            **software_versions("numpy", "pybullet", "torch"), "started": started, "finished": now(),
-            "seconds": float(seconds), "threads": int(threads)}

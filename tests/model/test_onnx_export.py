@@ -14,12 +14,12 @@ import torch
 from cw_server.cli.main import main
 from cw_server.data.pairs import load_pairs
 from cw_server.env import make_env
+from cw_server.eval.runner import run_pairs_parallel
 from cw_server.model.checkpoint import LoadedCheckpoint
 from cw_server.model.kinds import load_world_model
 from cw_server.model.onnx.runtime import LoadedOnnx
 from cw_server.paths import REFERENCE_CHECKPOINT, REFERENCE_TASK
 from cw_server.planning.cem import CEMConfig, CEMPlanner
-from cw_server.planning.runner import run_pairs_parallel
 
 PAIRS = (5, 8)  # offset 12: pairs the reference solves (in 12 and 2 steps on the recorded score)
 

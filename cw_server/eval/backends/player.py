@@ -3,7 +3,7 @@
 Every backend plays units with this class (in the job's process, or inside a Ray actor),
 so a unit gets the same records wherever it runs: the same `envs` lockstep environments,
 a planner seeded with the unit's seed, and each pair's stream seeded from its index
-(cw_server.planning.runner). Torch runs `spec.threads` threads while a unit plays.
+(cw_server.eval.runner). Torch runs `spec.threads` threads while a unit plays.
 """
 from __future__ import annotations
 
@@ -14,10 +14,10 @@ from typing import cast
 
 from cw_server.env import make_env
 from cw_server.eval.records import wire_record
+from cw_server.eval.runner import run_pairs_parallel
 from cw_server.eval.spec import EvaluationSpec
 from cw_server.model.kinds import load_world_model
 from cw_server.planning.cem import CEMConfig, CEMPlanner, PlanningModel
-from cw_server.planning.runner import run_pairs_parallel
 
 
 class ChunkPlayer:
