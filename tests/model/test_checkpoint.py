@@ -7,7 +7,6 @@ never appears.
 from __future__ import annotations
 
 import builtins
-import contextlib
 import io
 import json
 import os
@@ -210,16 +209,11 @@ def test_payload_as_checkpoint_file_is_refused(tmp_path, marker, kind, filename)
 
 
 @pytest.mark.parametrize("member", ["model.safetensors", "model.pt", "model.pkl", "archive/data.pkl", "data.pkl"])
-@pytest.mark.parametrize("container", ["tar", "zip"])
-def test_payload_inside_an_archive_is_refused(tmp_path, marker, files, member, container):
+def test_payload_inside_an_archive_is_refused(tmp_path, marker, files, member):
     evil = payloads(marker)["pickle4"]
     members = {"config.json": files[0], "model.safetensors": files[1], member: evil}
-    if container == "tar":
-        data = tar_bytes([(tar_info(name), content) for name, content in members.items()])
-    else:
-        data = zip_bytes(list(members.items()))
-    path = tmp_path / f"submission.{container}"
-    path.write_bytes(data)
+    path = tmp_path / "submission.tar"
+    path.write_bytes(tar_bytes([(tar_info(name), content) for name, content in members.items()]))
     with pytest.raises(UnsafeCheckpoint):
         load_checkpoint(path)
 
@@ -280,14 +274,20 @@ def test_archive_round_trip_with_sha256(original, tmp_path):
         unpack_checkpoint(tmp_path / "a.tar", out)
 
 
-def test_stored_zip_loads_and_compressed_archives_are_refused(original, files, tmp_path):
-    model, _ = original
+def test_zip_and_compressed_archives_are_refused_unopened(files, tmp_path, monkeypatch):
+    """A checkpoint archive is a plain tar: a zip, even of the two right files, is never parsed."""
     members = [("config.json", files[0]), ("model.safetensors", files[1])]
     (tmp_path / "c.zip").write_bytes(zip_bytes(members))
-    assert_same_outputs(model, load_checkpoint(tmp_path / "c.zip").model)
-    (tmp_path / "d.zip").write_bytes(zip_bytes(members, zipfile.ZIP_DEFLATED))
-    with pytest.raises(UnsupportedCheckpoint, match="compressed"):
-        load_checkpoint(tmp_path / "d.zip")
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("the loader opened a zip archive")
+
+    monkeypatch.setattr(zipfile, "ZipFile", forbidden)
+    with pytest.raises(UnsafeCheckpoint, match="zip archive"):
+        load_checkpoint(tmp_path / "c.zip")
+    with pytest.raises(UnsafeCheckpoint, match="zip archive"):
+        unpack_checkpoint(tmp_path / "c.zip", tmp_path / "out")
+    assert not (tmp_path / "out").exists()
     (tmp_path / "e.tar.gz").write_bytes(tar_bytes([(tar_info(n), d) for n, d in members], mode="w:gz"))
     with pytest.raises(UnsupportedCheckpoint, match="gzip"):
         load_checkpoint(tmp_path / "e.tar.gz")
@@ -320,7 +320,7 @@ def test_save_is_atomic_and_refuses_to_clobber(original, tmp_path, monkeypatch):
     def broken(*args):
         raise OSError("disk full")
 
-    monkeypatch.setattr(ck.os, "replace", broken)
+    monkeypatch.setattr(os, "replace", broken)
     with pytest.raises(OSError):
         save_checkpoint(model, tmp_path / "other", PROVENANCE)
     monkeypatch.undo()
@@ -602,36 +602,6 @@ def test_tar_with_trailing_data_or_oversized_member_is_refused(tmp_path, files):
         load_checkpoint(archive)
     archive.write_bytes(tar_bytes([(tar_info("config.json"), b" " * 70000), (tar_info("model.safetensors"), files[1])]))
     with pytest.raises(CheckpointTooLarge, match="config.json"):
-        load_checkpoint(archive)
-
-
-def _zip_info(name: str, mode: int) -> zipfile.ZipInfo:
-    info = zipfile.ZipInfo(name)
-    info.external_attr = mode << 16
-    return info
-
-
-ZIP_TRICKS = {
-    "absolute": (lambda f: [("/config.json", f[0]), ("model.safetensors", f[1])], UnsafeCheckpoint),
-    "dotdot": (lambda f: [("config.json", f[0]), ("../model.safetensors", f[1])], UnsafeCheckpoint),
-    "backslash": (lambda f: [("config.json", f[0]), ("..\\model.safetensors", f[1])], UnsafeCheckpoint),
-    "symlink": (lambda f: [(_zip_info("config.json", 0o120777), b"/etc/passwd"), ("model.safetensors", f[1])],
-                UnsafeCheckpoint),
-    "device": (lambda f: [(_zip_info("config.json", 0o020644), f[0]), ("model.safetensors", f[1])], UnsafeCheckpoint),
-    "duplicate": (lambda f: [("config.json", f[0]), ("model.safetensors", f[1]), ("config.json", b"{}")],
-                  UnsafeCheckpoint),
-    "extra": (lambda f: [("config.json", f[0]), ("model.safetensors", f[1]), ("notes.txt", b"x")], MalformedCheckpoint),
-    "missing": (lambda f: [("config.json", f[0])], MalformedCheckpoint),
-}
-
-
-@pytest.mark.parametrize("trick", sorted(ZIP_TRICKS))
-def test_zip_tricks_are_refused(tmp_path, files, trick):
-    build, error = ZIP_TRICKS[trick]
-    archive = tmp_path / "evil.zip"
-    with pytest.warns(UserWarning) if trick == "duplicate" else contextlib.nullcontext():
-        archive.write_bytes(zip_bytes(build(files)))
-    with pytest.raises(error):
         load_checkpoint(archive)
 
 
