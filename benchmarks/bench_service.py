@@ -7,8 +7,8 @@ Every figure is measured in this run, including its baseline:
     both fingers):
       in-process: cw_server.eval.stream.StreamEpisode.step, the exact code a session
                   worker runs;
-      loopback:   a REQ socket sending protocol-v1 `step` requests (cw_client.protocol
-                  pack/unpack, observations decoded to numpy) to a server subprocess;
+      loopback:   the thin client (cw_client.client.Client: a REQ socket, protocol-v1
+                  `step` requests, observations decoded to numpy) to a server subprocess;
     `--steps` timed steps per path, in `--rounds` alternating rounds (the machine is shared,
     so a slow spell hits both paths); steps/s from the total time and from the median step,
     and the ratio loopback / in-process of each (target >= 0.9). Resets are not timed.
@@ -40,7 +40,6 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")  # what a session worker sets for itself
 
 import argparse
-import itertools
 import shutil
 import statistics
 import sys
@@ -49,13 +48,12 @@ import threading
 import time
 from pathlib import Path
 
-import zmq
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from cw_client.keys import client_key_pair, make_curve_client, server_public_key
+from cw_client.client import Client
+from cw_client.keys import client_key_pair, server_public_key
 from cw_client.modalities import ALL_MODALITIES, POINTCLOUD, tactile_force_field_key
-from cw_client.protocol import pack, reply_ok, request, unpack
+from cw_client.protocol import pack, reply_ok, unpack
 from cw_server.eval.stream import StreamEpisode
 from cw_server.service.auth import new_key_pair
 from cw_server.service.launcher import ServerProcess
@@ -64,43 +62,29 @@ from tests.service.wire import wait_children_idle
 TASK, OFFSET, PAIR = "insertion_usb", 48, 0
 PC_FF = (POINTCLOUD, tactile_force_field_key("right"))
 ACTION = [0.0] * 6
-_ids = itertools.count()
 
 
-class Client:
-    """A thin protocol-v1 client: one REQ socket, one session."""
+class Session:
+    """One session through the thin client (`cw_client.client.Client`), as a user's code holds it."""
 
     def __init__(self, address: str, modalities: tuple[str, ...], pair: int = PAIR, curve: tuple | None = None) -> None:
-        self.socket = zmq.Context.instance().socket(zmq.REQ)
-        self.socket.setsockopt(zmq.LINGER, 0)
-        if curve is not None:
-            make_curve_client(self.socket, *curve)
-        self.socket.connect(address)
-        opened = self.call("open", {"task": TASK, "offset": OFFSET, "pair": pair, "modalities": list(modalities)})
+        keys = {} if curve is None else {"server_key": curve[0], "client_key": curve[1]}
+        self.client = Client(address, timeout_s=300.0, retries=0, name="bench", **keys)
+        opened = self.client.open_session(TASK, OFFSET, pair, modalities=modalities)
         self.session, self.budget, self.t = opened["session"], opened["budget"], None
 
-    def call(self, op: str, body: dict | None = None) -> dict:
-        self.socket.send(pack(request(op, body, request_id=f"bench-{os.getpid()}-{next(_ids)}",
-                                      session=getattr(self, "session", None))))
-        if not self.socket.poll(300_000):
-            raise TimeoutError(f"no reply to {op}")
-        reply = unpack(self.socket.recv())
-        if not reply["ok"]:
-            raise RuntimeError(f"{op}: {reply['error']}")
-        return reply["body"]
-
     def reset(self) -> None:
-        self.t = self.call("reset")["t"]
+        self.t = self.client.reset(self.session)["t"]
 
     def step(self) -> dict:
-        body = self.call("step", {"action": ACTION})
+        body = self.client.step(self.session, ACTION)
         assert body["t"] == self.t + 1
         self.t = body["t"]
         return body
 
     def close(self) -> None:
-        self.call("close")
-        self.socket.close()
+        self.client.close_session(self.session)
+        self.client.close()
 
 
 def timed_steps(reset, step, done, steps: int) -> list[float]:
@@ -120,7 +104,7 @@ def in_process_round(episode: StreamEpisode, steps: int) -> list[float]:
                        steps)
 
 
-def loopback_round(client: Client, steps: int) -> list[float]:
+def loopback_round(client: Session, steps: int) -> list[float]:
     return timed_steps(client.reset, client.step, lambda: client.t is None or client.t >= client.budget, steps)
 
 
@@ -157,7 +141,7 @@ def settle(server: ServerProcess) -> None:
 def compare(server: ServerProcess, modalities: tuple[str, ...], steps: int, rounds: int) -> dict:
     """Both paths in alternating rounds (the machine is shared: slow spells hit both alike)."""
     episode = StreamEpisode(TASK, OFFSET, PAIR, modalities)
-    client = Client(server.address, modalities, curve=server.curve)
+    client = Session(server.address, modalities, curve=server.curve)
     settle(server)
     per_round = max(1, steps // rounds)
     try:
@@ -176,7 +160,7 @@ def compare(server: ServerProcess, modalities: tuple[str, ...], steps: int, roun
             "in_process_ms": 1e3 * statistics.median(local), "loopback_ms": 1e3 * statistics.median(remote)}
 
 
-def _client_round(session: Client, steps: int, barrier: threading.Barrier, failures: list) -> None:
+def _client_round(session: Session, steps: int, barrier: threading.Barrier, failures: list) -> None:
     try:
         barrier.wait()
         for _ in range(steps):
@@ -186,7 +170,7 @@ def _client_round(session: Client, steps: int, barrier: threading.Barrier, failu
 
 
 def throughput(server: ServerProcess, clients: int, steps: int, repeats: int) -> dict:
-    sessions = [Client(server.address, PC_FF, pair=i) for i in range(clients)]
+    sessions = [Session(server.address, PC_FF, pair=i) for i in range(clients)]
     rates = []
     try:
         for session in sessions:  # warm-up: the first steps of a new environment are slower

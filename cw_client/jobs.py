@@ -8,9 +8,7 @@ uses, so both kinds of summary are directly comparable.
 from __future__ import annotations
 
 import hashlib
-import io
 import platform
-import tarfile
 import time
 from collections.abc import Callable
 from datetime import UTC, datetime
@@ -20,12 +18,11 @@ from typing import Any
 import numpy as np
 
 import cw_client
+from cw_client.checkpoint_archive import canonical_tar, folder_members
 from cw_client.client import Client
 from cw_client.errors import Cancelled, DeadlineExceeded, InvalidArgument, NotFound
 from cw_client.metrics import summarise_episodes
 from cw_client.remote_env import RemoteEnv
-
-CHECKPOINT_MEMBERS = ("config.json", "model.safetensors")  # the canonical archive order
 
 Policy = Callable[[dict, dict], Any]
 
@@ -48,26 +45,13 @@ class JobFailed(Exception):
 
 
 def checkpoint_archive(path: str | Path) -> bytes:
-    """The bytes to upload for PATH: a checkpoint folder as a plain ustar archive of
-    config.json then model.safetensors with fixed metadata (the server's canonical form, so
-    the sha256 is the one its results report), or an existing archive file as it is."""
+    """The bytes to upload for PATH: a checkpoint folder as its canonical archive
+    (`cw_client.checkpoint_archive`, so the sha256 is the one the server's results report),
+    or an existing archive file as it is."""
     path = Path(path)
     if path.is_file():
         return path.read_bytes()
-    if not path.is_dir():
-        raise FileNotFoundError(f"no checkpoint folder or archive at {path}")
-    missing = [name for name in CHECKPOINT_MEMBERS if not (path / name).is_file()]
-    if missing:
-        raise FileNotFoundError(f"checkpoint folder {path} lacks {missing}")
-    out = io.BytesIO()
-    with tarfile.open(fileobj=out, mode="w", format=tarfile.USTAR_FORMAT) as tf:
-        for name in CHECKPOINT_MEMBERS:
-            data = (path / name).read_bytes()
-            info = tarfile.TarInfo(name)
-            info.size = len(data)
-            info.mode, info.mtime, info.uid, info.gid, info.uname, info.gname = 0o644, 0, 0, 0, "", ""
-            tf.addfile(info, io.BytesIO(data))
-    return out.getvalue()
+    return canonical_tar(folder_members(path))
 
 
 def upload(client: Client, data: bytes) -> str:

@@ -11,7 +11,6 @@ most the episode it was in.
 from __future__ import annotations
 
 import json
-import os
 import sys
 import time
 from dataclasses import dataclass, fields, replace
@@ -20,6 +19,7 @@ from typing import TextIO
 
 import numpy as np
 
+from cw_client.atomic import atomic_write
 from cw_client.modalities import ALL_MODALITIES, validate_modalities
 from cw_server import provenance
 from cw_server.data.dataset import (
@@ -88,14 +88,8 @@ def benchmark_version() -> str | None:
 
 
 def write_manifest(path: Path, manifest: dict) -> None:
-    """Atomically replace PATH/manifest.json: temp file, fsync, os.replace."""
-    temp = path / f".{MANIFEST_NAME}.{os.getpid()}.tmp"
-    with open(temp, "w", encoding="utf-8") as f:
-        json.dump(manifest, f, indent=1)
-        f.write("\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(temp, path / MANIFEST_NAME)
+    """Atomically replace PATH/manifest.json (`cw_client.atomic`)."""
+    atomic_write(path / MANIFEST_NAME, (json.dumps(manifest, indent=1) + "\n").encode("utf-8"))
 
 
 class _Lock:

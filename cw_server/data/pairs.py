@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cw_client.atomic import atomic_write
 from cw_server.paths import ASSETS_DIR, INSTALL_HINT, MissingAssetError, require
 from cw_server.sim.state import SimState
 
@@ -158,9 +159,7 @@ def write_benchmark(entries: dict[str, tuple[TaskPairs, dict]], directory: Path 
     manifest["pair_draw_seed"], manifest["expert_noise"] = PAIR_DRAW_SEED, EXPERT_NOISE
     manifest["benchmark_version"] = benchmark_version({t: e["sha256"] for t, e in sorted(manifest["tasks"].items())})
     manifest["tasks"] = dict(sorted(manifest["tasks"].items()))
-    temporary = manifest_path.with_suffix(".json.tmp")
-    temporary.write_text(json.dumps(manifest, indent=2) + "\n")
-    temporary.replace(manifest_path)
+    atomic_write(manifest_path, (json.dumps(manifest, indent=2) + "\n").encode())
     return manifest
 
 

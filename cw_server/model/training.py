@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -23,6 +22,7 @@ import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
+from cw_client.atomic import atomic_write
 from cw_server.data.dataset import load_dataset
 from cw_server.model.checkpoint import load_checkpoint, save_checkpoint
 from cw_server.model.config import ModelConfig
@@ -163,9 +163,7 @@ def _save(run: Run, step: int) -> Path:
     save_file(tensors, str(weights))
     state = {"step": step, "identity": run.config.identity(), "optimizer": optimizer_meta,
              "rng.numpy": run.rng.bit_generator.state}
-    temporary = marker.with_suffix(".tmp")
-    temporary.write_text(json.dumps(state))
-    os.replace(temporary, marker)
+    atomic_write(marker, json.dumps(state).encode())
     return folder
 
 

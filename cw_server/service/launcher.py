@@ -1,8 +1,8 @@
 """Start and stop a real `cw-server serve` process: used by the demo, the tests and the benchmarks.
 
 The server runs as a subprocess on a free loopback port with its own state folder; its
-output goes to state_dir/server.log (pybullet prints to stdout). Readiness is a raw
-`ping` over a REQ socket, so this module depends on no client library; for a server run
+output goes to state_dir/server.log. Readiness is a `ping` over a fresh REQ socket, built
+with the wire codec (`cw_client.protocol`), without the client's retries; for a server run
 with `--auth`, `curve` gives the keys that ping uses.
 """
 from __future__ import annotations
@@ -15,10 +15,10 @@ import sys
 import time
 from pathlib import Path
 
-import msgpack
 import zmq
 
 from cw_client.keys import make_curve_client
+from cw_client.protocol import pack, request, unpack
 
 
 def free_port() -> int:
@@ -30,7 +30,7 @@ def free_port() -> int:
 class ServerProcess:
     """Starts the server as a subprocess and stops it with SIGTERM (graceful shutdown).
 
-    stdout/stderr go to files in `state_dir` (pybullet prints to stdout); `log()` reads them."""
+    stdout/stderr go to state_dir/server.log; `log()` reads it."""
 
     def __init__(self, state_dir: Path, *extra: str, port: int | None = None, curve: tuple | None = None) -> None:
         self.state_dir = Path(state_dir)
@@ -58,7 +58,7 @@ class ServerProcess:
         raise RuntimeError(f"server did not answer within {timeout_s} s:\n{self.log()}")
 
     def ping(self, timeout_ms: int = 500) -> bool:
-        """True when a raw REQ `ping` gets an ok reply (no client library involved)."""
+        """True when one `ping` on a fresh REQ socket gets an ok reply within TIMEOUT_MS."""
         context = zmq.Context.instance()
         sock = context.socket(zmq.REQ)
         sock.setsockopt(zmq.LINGER, 0)
@@ -66,9 +66,9 @@ class ServerProcess:
             make_curve_client(sock, *self.curve)
         sock.connect(self.address)
         try:
-            sock.send(msgpack.packb({"v": 1, "id": f"live-{time.monotonic_ns()}", "op": "ping", "body": {}}))
+            sock.send(pack(request("ping", request_id=f"live-{os.getpid()}-{time.monotonic_ns()}")))
             if sock.poll(timeout_ms):
-                return bool(msgpack.unpackb(sock.recv()).get("ok"))
+                return unpack(sock.recv()).get("ok") is True
             return False
         finally:
             sock.close()

@@ -28,8 +28,10 @@ def test_a_folder_is_archived_in_the_servers_canonical_form():
     assert hashlib.sha256(data).hexdigest() == checkpoint_sha256(REFERENCE)
     with tarfile.open(fileobj=io.BytesIO(data), mode="r:") as tf:
         members = tf.getmembers()
+        contents = {m.name: tf.extractfile(m).read() for m in members}
     assert [m.name for m in members] == ["config.json", "model.safetensors"]
     assert all(m.mtime == 0 and m.uid == 0 and m.mode == 0o644 for m in members)
+    assert contents == {name: (REFERENCE / name).read_bytes() for name in contents}
 
 
 def test_an_archive_file_is_sent_as_it_is(tmp_path):

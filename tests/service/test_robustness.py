@@ -19,6 +19,7 @@ import msgpack
 import numpy as np
 import pytest
 
+from cw_client.checkpoint_archive import canonical_tar
 from cw_client.protocol import MAX_MESSAGE_BYTES, pack, request, unpack
 from cw_server.service.replies import SESSION_REPLIES
 from tests.service.wire import (
@@ -33,7 +34,6 @@ from tests.service.wire import (
     new_id,
     raw_msgpack,
     reference_tar,
-    tar_of,
     upload,
 )
 
@@ -571,7 +571,7 @@ def test_a_pickle_is_refused_and_never_unpickled(live_server, bystander, tmp_pat
     trap = pickle.dumps({"state_dict": _Trap(str(marker))}, protocol=0 if kind.endswith("0") else 4)
     assert b"open" in trap
     if kind == "tar-with-pickled-safetensors":
-        data = tar_of({"config.json": (REFERENCE / "config.json").read_bytes(), "model.safetensors": trap})
+        data = canonical_tar({"config.json": (REFERENCE / "config.json").read_bytes(), "model.safetensors": trap})
     else:
         data = trap
     with Raw(live_server.address) as raw:

@@ -5,16 +5,15 @@ bytes a test asks for, and decode replies with the shared codec (cw_client.proto
 """
 from __future__ import annotations
 
-import io
 import itertools
 import os
-import tarfile
 import time
 from pathlib import Path
 
 import msgpack
 import zmq
 
+from cw_client.checkpoint_archive import canonical_tar, folder_members
 from cw_client.keys import make_curve_client
 from cw_client.protocol import pack, request, unpack
 
@@ -166,25 +165,8 @@ def server_answers(address: str) -> bool:
 
 
 def reference_tar() -> bytes:
-    """The reference checkpoint folder as a plain tar: config.json, then model.safetensors."""
-    out = io.BytesIO()
-    with tarfile.open(fileobj=out, mode="w", format=tarfile.USTAR_FORMAT) as tar:
-        for name in ("config.json", "model.safetensors"):
-            data = (REFERENCE / name).read_bytes()
-            info = tarfile.TarInfo(name)
-            info.size, info.mtime, info.mode = len(data), 0, 0o644
-            tar.addfile(info, io.BytesIO(data))
-    return out.getvalue()
-
-
-def tar_of(members: dict[str, bytes]) -> bytes:
-    out = io.BytesIO()
-    with tarfile.open(fileobj=out, mode="w", format=tarfile.USTAR_FORMAT) as tar:
-        for name, data in members.items():
-            info = tarfile.TarInfo(name)
-            info.size, info.mtime, info.mode = len(data), 0, 0o644
-            tar.addfile(info, io.BytesIO(data))
-    return out.getvalue()
+    """The reference checkpoint folder as its canonical archive (the client's writer)."""
+    return canonical_tar(folder_members(REFERENCE))
 
 
 def upload(raw: Raw, data: bytes, sha256: str | None = None) -> str:

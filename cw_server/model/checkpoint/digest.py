@@ -1,36 +1,21 @@
 """The sha256 that names a checkpoint: of its archive's bytes, or of a folder's canonical archive.
 
 A folder and the archive `pack_checkpoint` writes from it have the same digest, because
-the folder's digest is computed over the canonical archive's bytes without writing them.
+the folder's digest is computed over the canonical archive's bytes (written by
+`cw_client.checkpoint_archive`, the client's uploader's writer too) without storing them.
 """
 from __future__ import annotations
 
 import hashlib
 import hmac
-import io
 import os
 import re
-import tarfile
 from pathlib import Path
-from typing import Protocol
 
+from cw_client.checkpoint_archive import write_canonical_tar
 from cw_server.model.checkpoint.archive import read_folder_members
 from cw_server.model.checkpoint.errors import ChecksumMismatch
-from cw_server.model.checkpoint.format import DEFAULT_MAX_BYTES, DEFAULT_MAX_CONFIG_BYTES, MEMBERS
-
-
-class Writable(Protocol):
-    def write(self, data: bytes, /) -> int: ...
-
-
-def canonical_tar(members: dict[str, bytes], out: Writable) -> None:
-    """Write the canonical archive of MEMBERS to OUT: uncompressed ustar, fixed order and metadata."""
-    with tarfile.open(fileobj=out, mode="w|", format=tarfile.USTAR_FORMAT) as tf:  # type: ignore[call-overload]
-        for name in MEMBERS:
-            info = tarfile.TarInfo(name)
-            info.size = len(members[name])
-            info.mode, info.mtime, info.uid, info.gid, info.uname, info.gname = 0o644, 0, 0, 0, "", ""
-            tf.addfile(info, io.BytesIO(members[name]))
+from cw_server.model.checkpoint.format import DEFAULT_MAX_BYTES, DEFAULT_MAX_CONFIG_BYTES
 
 
 class HashWriter:
@@ -47,7 +32,7 @@ class HashWriter:
 def canonical_sha256(members: dict[str, bytes]) -> str:
     """The sha256 of the canonical archive of MEMBERS, computed without writing it."""
     writer = HashWriter()
-    canonical_tar(members, writer)
+    write_canonical_tar(members, writer)
     return writer.hash.hexdigest()
 
 

@@ -7,11 +7,13 @@ from __future__ import annotations
 
 import re
 
+# The member names and their canonical order are the client's, which writes the archive too.
+from cw_client.checkpoint_archive import CONFIG_NAME as CONFIG_NAME
+from cw_client.checkpoint_archive import MEMBERS as MEMBERS
+from cw_client.checkpoint_archive import WEIGHTS_NAME as WEIGHTS_NAME
+
 FORMAT = "contactworld-checkpoint"
 FORMAT_VERSION = 1
-CONFIG_NAME = "config.json"
-WEIGHTS_NAME = "model.safetensors"
-MEMBERS = (CONFIG_NAME, WEIGHTS_NAME)  # canonical archive order
 
 DEFAULT_MAX_BYTES = 256 * 2**20  # archive, weights file and the model's tensors
 DEFAULT_MAX_CONFIG_BYTES = 64 * 2**10

@@ -5,6 +5,7 @@ fixed metadata, so one folder always packs to the same bytes and its digest is s
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -14,9 +15,11 @@ from typing import Any
 
 import torch
 
+from cw_client.atomic import atomic_write, fsync_directory
+from cw_client.checkpoint_archive import canonical_tar
 from cw_server import provenance as software
 from cw_server.model.checkpoint.archive import read_archive, read_folder_members
-from cw_server.model.checkpoint.digest import HashWriter, canonical_tar, check_sha256
+from cw_server.model.checkpoint.digest import check_sha256
 from cw_server.model.checkpoint.format import (
     CONFIG_NAME,
     DEFAULT_MAX_BYTES,
@@ -57,20 +60,8 @@ def _canonical_json(data: Any, what: str) -> bytes:
     return (text + "\n").encode("utf-8")
 
 
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
 def _write_file(path: Path, data: bytes) -> None:
+    """A new file inside a folder that is renamed into place afterwards (so no temp of its own)."""
     with open(path, "xb") as f:
         f.write(data)
         f.flush()
@@ -124,12 +115,12 @@ def save_checkpoint(model: torch.nn.Module, directory: str | os.PathLike, proven
         _write_file(temp / WEIGHTS_NAME, weights)
         _write_file(temp / CONFIG_NAME, config_bytes)
         os.chmod(temp, 0o755)
-        _fsync_dir(temp)
+        fsync_directory(temp)
         if directory.exists() and (not directory.is_dir() or any(directory.iterdir())):
             trash = directory.parent / f".{directory.name}.{os.getpid()}.old"
             os.replace(directory, trash)
         os.replace(temp, directory)  # atomic; an empty directory is replaced
-        _fsync_dir(directory.parent)
+        fsync_directory(directory.parent)
     except BaseException:
         shutil.rmtree(temp, ignore_errors=True)
         if trash is not None and not directory.exists():
@@ -140,22 +131,6 @@ def save_checkpoint(model: torch.nn.Module, directory: str | os.PathLike, proven
     elif trash is not None:
         trash.unlink(missing_ok=True)
     return directory
-
-
-def _atomic_write(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, temp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(temp, 0o644)
-        os.replace(temp, path)
-        _fsync_dir(path.parent)
-    except BaseException:
-        Path(temp).unlink(missing_ok=True)
-        raise
 
 
 def pack_checkpoint(directory: str | os.PathLike, archive_path: str | os.PathLike, *, validate: bool = True,
@@ -170,18 +145,9 @@ def pack_checkpoint(directory: str | os.PathLike, archive_path: str | os.PathLik
     if validate:
         load_checkpoint(directory, max_bytes)
     members = read_folder_members(directory, max_bytes, DEFAULT_MAX_CONFIG_BYTES)
-    writer = HashWriter()
-
-    class _Tee:
-        def __init__(self, f) -> None:
-            self.f = f
-
-        def write(self, data: bytes) -> int:
-            writer.write(data)
-            return self.f.write(data)
-
-    _atomic_write(archive_path, lambda f: canonical_tar(members, _Tee(f)))
-    return writer.hash.hexdigest()
+    data = canonical_tar(members)
+    atomic_write(archive_path, data)
+    return hashlib.sha256(data).hexdigest()
 
 
 def unpack_checkpoint(archive_path: str | os.PathLike, directory: str | os.PathLike, *,
@@ -204,7 +170,7 @@ def unpack_checkpoint(archive_path: str | os.PathLike, directory: str | os.PathL
             _write_file(temp / name, members[name])
         os.chmod(temp, 0o755)
         os.rename(temp, directory)
-        _fsync_dir(directory.parent)
+        fsync_directory(directory.parent)
     except BaseException:
         shutil.rmtree(temp, ignore_errors=True)
         raise
