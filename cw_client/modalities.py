@@ -1,8 +1,9 @@
-"""The six ContactWorld observation keys, their shapes and dtypes: named once.
+"""The six ContactWorld observation kinds, their keys, shapes, dtypes and bounds: named once.
 
 Both the server (which renders them) and thin clients (which request and decode them)
-import this module, so a key is never spelled twice. Shapes follow the paper's public
-code (table "modality_spec"); tactile keys exist once per finger.
+import this module, so a key is never spelled twice and never parsed: code that needs to
+know what a key holds asks its `ModalitySpec` (kind, finger, bounds). Shapes follow the
+paper's public code (table "modality_spec"); tactile keys exist once per finger.
 """
 from __future__ import annotations
 
@@ -14,49 +15,88 @@ WRIST = "wrist"
 FRONT = "front"
 POINTCLOUD = "pointcloud"
 
-FINGERS = ("right", "left")
+RIGHT = "right"  # the paper's tactile finger
+LEFT = "left"
+FINGERS = (RIGHT, LEFT)
 
-
-def tactile_depth_key(finger: str) -> str:
-    return f"tactile_depth_{finger}"
-
-
-def tactile_rgb_key(finger: str) -> str:
-    return f"tactile_rgb_{finger}"
-
-
-def tactile_force_field_key(finger: str) -> str:
-    return f"tactile_force_field_{finger}"
-
+# What an array holds: an RGB image (a camera or a gel camera), a depth image (the gel's
+# penetration), a coloured point cloud, or a force field (normal + shear per taxel).
+RGB = "rgb"
+DEPTH = "depth"
+POINTS = "pointcloud"
+FORCE_FIELD = "force_field"
+TACTILE_KINDS = (DEPTH, RGB, FORCE_FIELD)
 
 TACTILE_IMAGE_SHAPE = (320, 240)  # rows x cols of the gel camera
 FORCE_FIELD_SHAPE = (10, 14)  # rows x cols of taxels
 POINTCLOUD_SIZE = 1024
 
 
+def tactile_key(kind: str, finger: str) -> str:
+    """The observation key of tactile KIND (depth, rgb, force_field) on FINGER."""
+    if kind not in TACTILE_KINDS or finger not in FINGERS:
+        raise ValueError(f"no tactile key for kind {kind!r} on finger {finger!r}; kinds {TACTILE_KINDS}, "
+                         f"fingers {FINGERS}")
+    return f"tactile_{kind}_{finger}"
+
+
+def tactile_depth_key(finger: str) -> str:
+    return tactile_key(DEPTH, finger)
+
+
+def tactile_rgb_key(finger: str) -> str:
+    return tactile_key(RGB, finger)
+
+
+def tactile_force_field_key(finger: str) -> str:
+    return tactile_key(FORCE_FIELD, finger)
+
+
 @dataclass(frozen=True)
 class ModalitySpec:
-    """Shape and dtype of one observation array."""
+    """One observation array: its key, what it holds (kind, finger), shape, dtype and bounds.
+
+    `low`/`high` are the values the array can take: 0..255 for uint8 images, None for
+    metres and newtons (unbounded by construction)."""
 
     key: str
+    kind: str  # RGB, DEPTH, POINTS or FORCE_FIELD
     shape: tuple[int, ...]
     dtype: np.dtype
+    finger: str | None = None  # the finger of a tactile key; None for cameras and the point cloud
+
+    @property
+    def tactile(self) -> bool:
+        return self.finger is not None
+
+    @property
+    def low(self) -> int | None:
+        return 0 if self.dtype == np.uint8 else None
+
+    @property
+    def high(self) -> int | None:
+        return 255 if self.dtype == np.uint8 else None
 
     def empty(self) -> np.ndarray:
         return np.zeros(self.shape, dtype=self.dtype)
 
+    def describe(self) -> dict:
+        """The wire form of `task_spec` (docs/protocol.md): {shape, dtype, low, high}."""
+        return {"shape": list(self.shape), "dtype": self.dtype.str, "low": self.low, "high": self.high}
+
 
 def _specs() -> dict[str, ModalitySpec]:
+    uint8, float32 = np.dtype(np.uint8), np.dtype(np.float32)
     specs = [
-        ModalitySpec(WRIST, (256, 256, 3), np.dtype(np.uint8)),
-        ModalitySpec(FRONT, (256, 256, 3), np.dtype(np.uint8)),
-        ModalitySpec(POINTCLOUD, (POINTCLOUD_SIZE, 6), np.dtype(np.float32)),
+        ModalitySpec(WRIST, RGB, (256, 256, 3), uint8),
+        ModalitySpec(FRONT, RGB, (256, 256, 3), uint8),
+        ModalitySpec(POINTCLOUD, POINTS, (POINTCLOUD_SIZE, 6), float32),
     ]
     for finger in FINGERS:
         specs += [
-            ModalitySpec(tactile_depth_key(finger), TACTILE_IMAGE_SHAPE, np.dtype(np.float32)),
-            ModalitySpec(tactile_rgb_key(finger), TACTILE_IMAGE_SHAPE + (3,), np.dtype(np.uint8)),
-            ModalitySpec(tactile_force_field_key(finger), FORCE_FIELD_SHAPE + (3,), np.dtype(np.float32)),
+            ModalitySpec(tactile_key(DEPTH, finger), DEPTH, TACTILE_IMAGE_SHAPE, float32, finger),
+            ModalitySpec(tactile_key(RGB, finger), RGB, TACTILE_IMAGE_SHAPE + (3,), uint8, finger),
+            ModalitySpec(tactile_key(FORCE_FIELD, finger), FORCE_FIELD, FORCE_FIELD_SHAPE + (3,), float32, finger),
         ]
     return {spec.key: spec for spec in specs}
 

@@ -33,11 +33,10 @@ from cw_server.tasks.success import pose_errors
 def _observation_space(modalities: tuple[str, ...]) -> spaces.Dict:
     boxes: dict[str, spaces.Space] = {}
     for key in modalities:
-        spec = MODALITY_SPECS[key]
-        if spec.dtype == np.uint8:
-            boxes[key] = spaces.Box(0, 255, spec.shape, np.uint8)
-        else:  # metres and newtons: unbounded by construction
-            boxes[key] = spaces.Box(-np.inf, np.inf, spec.shape, np.float32)
+        spec = MODALITY_SPECS[key]  # bounds from the spec: the same numbers task_spec sends
+        low = -np.inf if spec.low is None else spec.low
+        high = np.inf if spec.high is None else spec.high
+        boxes[key] = spaces.Box(low, high, spec.shape, spec.dtype.type)
     return spaces.Dict(boxes)
 
 

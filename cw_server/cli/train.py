@@ -12,14 +12,13 @@ from pathlib import Path
 
 import torch
 
-from cw_client.modalities import validate_modalities
+from cw_client.modalities import MODALITY_SPECS, validate_modalities
 from cw_server.data.dataset import load_dataset
 from cw_server.model.config import (
     FUSIONS,
     PLAN_COSTS,
     REGULARISED,
     REGULARISERS,
-    TACTILE_KINDS,
     VISUAL_MODALITIES,
     ConfigError,
     ModelConfig,
@@ -33,11 +32,11 @@ def model_config(modalities: tuple[str, ...], action_dim: int, **overrides) -> M
     tactile = [m for m in modalities if m not in VISUAL_MODALITIES]
     if len(visual) != 1:
         raise ConfigError(f"name exactly one visual modality of {VISUAL_MODALITIES}; got {list(modalities)}")
-    kinds = {kind for kind, key in TACTILE_KINDS.items() if key and any(m == key(f) for m in tactile
-                                                                          for f in ("right", "left"))}
-    if len(kinds) > 1 or (tactile and not kinds):
+    specs = [MODALITY_SPECS[m] for m in tactile]
+    kinds = {spec.kind for spec in specs if spec.tactile}
+    if len(kinds) > 1 or not all(spec.tactile for spec in specs):
         raise ConfigError(f"name at most one tactile kind (depth, rgb or force_field); got {tactile}")
-    fingers = tuple(m.rsplit("_", 1)[1] for m in tactile)
+    fingers = tuple(spec.finger for spec in specs if spec.finger is not None)
     return ModelConfig(visual=visual[0], tactile=kinds.pop() if kinds else "none", action_dim=action_dim,
                        **({"fingers": fingers} if fingers else {}), **overrides)
 

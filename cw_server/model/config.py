@@ -11,14 +11,14 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass, fields
 
-from cw_client.modalities import FRONT, POINTCLOUD, WRIST, tactile_depth_key, tactile_force_field_key, tactile_rgb_key
+from cw_client.modalities import FINGERS, FRONT, POINTCLOUD, RIGHT, WRIST, tactile_key
+from cw_client.modalities import TACTILE_KINDS as SENSED
 
 ARCHITECTURE = "contactworld-jepa-gru"
 CONFIG_VERSION = 1
 
 VISUAL_MODALITIES = (WRIST, FRONT, POINTCLOUD)
-TACTILE_KINDS = {"none": None, "depth": tactile_depth_key, "rgb": tactile_rgb_key,
-                 "force_field": tactile_force_field_key}
+TACTILE_KINDS = ("none", *SENSED)  # "none", or what the tactile encoder reads: depth, rgb, force_field
 FUSIONS = ("concat", "cross_attention", "gating", "film")
 REGULARISERS = ("vc", "sigreg")
 REGULARISED = ("visual", "both")
@@ -34,7 +34,7 @@ class ModelConfig:
     visual: str  # wrist | front | pointcloud
     action_dim: int  # 6 (insertion) or 7
     tactile: str = "none"  # none | depth | rgb | force_field
-    fingers: tuple[str, ...] = ("right",)  # tactile sensors used (paper: the right finger)
+    fingers: tuple[str, ...] = (RIGHT,)  # tactile sensors used (paper: the right finger)
     latent_dim: int = 512  # visual latent (and image tactile latents)
     taxel_dim: int = 64  # force field: per-taxel MLP width before aggregation
     fusion: str = "concat"  # concat (paper default) | cross_attention | gating | film
@@ -57,8 +57,8 @@ class ModelConfig:
             (self.regularise in REGULARISED, f"regularise must be one of {REGULARISED}"),
             (self.plan_cost in PLAN_COSTS, f"plan_cost must be one of {PLAN_COSTS}"),
             (self.action_dim in (6, 7), "action_dim must be 6 or 7"),
-            (all(f in ("right", "left") for f in self.fingers) and len(set(self.fingers)) == len(self.fingers)
-             and len(self.fingers) >= 1, "fingers must be a non-empty subset of ('right', 'left')"),
+            (all(f in FINGERS for f in self.fingers) and len(set(self.fingers)) == len(self.fingers)
+             and len(self.fingers) >= 1, f"fingers must be a non-empty subset of {FINGERS}"),
             (self.latent_dim >= 8 and self.taxel_dim >= 4, "latent sizes too small"),
             (8 <= self.image_size <= 512, "image_size must lie in [8, 512]"),
         ]
@@ -68,8 +68,7 @@ class ModelConfig:
 
     @property
     def tactile_keys(self) -> tuple[str, ...]:
-        key = TACTILE_KINDS[self.tactile]
-        return () if key is None else tuple(key(finger) for finger in self.fingers)
+        return () if self.tactile == "none" else tuple(tactile_key(self.tactile, finger) for finger in self.fingers)
 
     @property
     def modalities(self) -> tuple[str, ...]:

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from cw_client.modalities import MODALITY_SPECS, POINTCLOUD
+from cw_client.modalities import DEPTH, FORCE_FIELD, MODALITY_SPECS, POINTS
 
 from .config import ConfigError, ModelConfig
 from .encoders import FORCE_CHANNELS, POINT_CHANNELS, tactile_encoder, visual_encoder
@@ -40,11 +40,12 @@ MIN_STD = 1e-8  # a channel whose std is below this is constant in the data: cen
 
 def normalisation_shape(key: str) -> tuple[int, ...] | None:
     """Shape of a key's mean/std (per channel, or one scalar for depth); None for images."""
-    if key == POINTCLOUD:
+    kind = MODALITY_SPECS[key].kind
+    if kind == POINTS:
         return (POINT_CHANNELS,)
-    if key.startswith("tactile_force_field_"):
+    if kind == FORCE_FIELD:
         return (FORCE_CHANNELS,)
-    if key.startswith("tactile_depth_"):
+    if kind == DEPTH:
         return (1,)
     return None
 

@@ -7,8 +7,6 @@ from __future__ import annotations
 
 from functools import cached_property
 
-import numpy as np
-
 from cw_client.errors import InvalidArgument, NotFound
 from cw_client.modalities import ALL_MODALITIES, MODALITY_SPECS, validate_modalities
 from cw_server.data.difficulty import task_hard_pairs
@@ -20,14 +18,9 @@ DEFAULT_MODALITIES = ("pointcloud", "tactile_force_field_right")
 
 
 def observation_spec(modalities: tuple[str, ...]) -> dict:
-    """{key: {shape, dtype, low, high}}: images are 0..255, metres and newtons unbounded (nil)."""
-    spec = {}
-    for key in modalities:
-        m = MODALITY_SPECS[key]
-        bounded = m.dtype == np.uint8
-        spec[key] = {"shape": list(m.shape), "dtype": np.dtype(m.dtype).str,
-                     "low": 0 if bounded else None, "high": 255 if bounded else None}
-    return spec
+    """{key: {shape, dtype, low, high}} (`ModalitySpec.describe`): images are 0..255, metres
+    and newtons unbounded (nil)."""
+    return {key: MODALITY_SPECS[key].describe() for key in modalities}
 
 
 def check_modalities(value) -> tuple[str, ...]:

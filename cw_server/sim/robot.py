@@ -10,11 +10,11 @@ from dataclasses import dataclass
 import numpy as np
 from pybullet_utils.bullet_client import BulletClient
 
-from cw_client.modalities import FINGERS
+from cw_client.modalities import FINGERS, LEFT, RIGHT
 from cw_server.paths import PANDA_URDF, require
 
 ARM_JOINT_NAMES = tuple(f"panda_joint{i}" for i in range(1, 8))
-FINGER_JOINT_NAMES = {"left": "panda_finger_joint1", "right": "panda_finger_joint2"}
+FINGER_JOINT_NAMES = {LEFT: "panda_finger_joint1", RIGHT: "panda_finger_joint2"}
 EE_LINK_NAME = "panda_grasptarget"
 HAND_LINK_NAME = "panda_hand"
 
@@ -80,7 +80,7 @@ class Panda:
     def _couple_fingers(self, max_force: float) -> None:
         """Realise the URDF's <mimic> (ignored by PyBullet) as a gear constraint of at most
         `max_force` N (see `PhysicsConfig.finger_gear_force`)."""
-        left, right = (self.fingers[side].joint for side in ("left", "right"))
+        left, right = (self.fingers[side].joint for side in (LEFT, RIGHT))
         self.gear = self.client.createConstraint(
             self.body, left, self.body, right, jointType=self.client.JOINT_GEAR,
             jointAxis=[1, 0, 0], parentFramePosition=[0, 0, 0], childFramePosition=[0, 0, 0],

@@ -59,3 +59,19 @@ def test_unknown_modality_is_refused():
         make_env("insertion_usb", modalities=("sonar",))
     with pytest.raises(KeyError, match="unknown task"):
         make_env("insertion_nothing")
+
+
+def test_the_local_spaces_and_the_served_spec_state_the_same_bounds():
+    from cw_server.service.catalogue import observation_spec
+
+    env = make_env("insertion_usb", modalities=ALL_MODALITIES, seed=0)
+    try:
+        served = observation_spec(ALL_MODALITIES)
+        for key in ALL_MODALITIES:
+            box, spec = env.observation_space[key], served[key]
+            low = -np.inf if spec["low"] is None else spec["low"]
+            high = np.inf if spec["high"] is None else spec["high"]
+            assert np.all(box.low == low) and np.all(box.high == high), key
+            assert list(box.shape) == spec["shape"] and box.dtype.str == spec["dtype"], key
+    finally:
+        env.close()

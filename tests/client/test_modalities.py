@@ -1,0 +1,40 @@
+"""ModalitySpec says what a key holds (kind, finger, bounds), so no code parses key strings."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cw_client.modalities import (
+    ALL_MODALITIES,
+    DEPTH,
+    FINGERS,
+    FORCE_FIELD,
+    MODALITY_SPECS,
+    POINTS,
+    RGB,
+    tactile_key,
+)
+
+
+def test_each_key_names_its_kind_and_finger():
+    assert len(ALL_MODALITIES) == 3 + 3 * len(FINGERS)
+    for key, spec in MODALITY_SPECS.items():
+        assert spec.key == key
+        if spec.tactile:
+            assert tactile_key(spec.kind, spec.finger) == key and spec.finger in FINGERS
+        else:
+            assert spec.finger is None and spec.kind in (RGB, POINTS)
+    assert {MODALITY_SPECS[tactile_key(kind, "left")].kind for kind in (DEPTH, RGB, FORCE_FIELD)} == {
+        DEPTH, RGB, FORCE_FIELD}
+    with pytest.raises(ValueError, match="no tactile key"):
+        tactile_key("sonar", "right")
+
+
+def test_bounds_follow_the_dtype_and_travel_in_describe():
+    for spec in MODALITY_SPECS.values():
+        described = spec.describe()
+        assert described == {"shape": list(spec.shape), "dtype": spec.dtype.str, "low": spec.low, "high": spec.high}
+        if spec.dtype == np.uint8:
+            assert (spec.low, spec.high) == (0, 255)
+        else:
+            assert spec.dtype == np.float32 and spec.low is None and spec.high is None
