@@ -172,7 +172,7 @@ class JobQueue:
         if not path.exists():
             return []
         lines = path.read_text(errors="replace").splitlines()
-        return [line for line in lines if line.strip() and not line.startswith("argv[0]")][-LOG_TAIL_LINES:]
+        return [line for line in lines if line.strip()][-LOG_TAIL_LINES:]
 
     def result(self, job_id: str, caller: Caller) -> dict:
         job = self.get(job_id, caller)

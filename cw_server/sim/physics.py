@@ -9,8 +9,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import pybullet
 from pybullet_utils.bullet_client import BulletClient
+
+from cw_server.sim.bullet import direct_client
 
 
 @dataclass(frozen=True)
@@ -42,7 +43,7 @@ class PhysicsConfig:
 
 def connect(config: PhysicsConfig) -> BulletClient:
     """A headless (DIRECT) client configured for deterministic contact simulation."""
-    client = BulletClient(connection_mode=pybullet.DIRECT)
+    client = direct_client()
     configure(client, config)
     return client
 
