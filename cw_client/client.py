@@ -18,7 +18,7 @@ from __future__ import annotations
 import itertools
 import secrets
 import time
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import zmq
@@ -26,13 +26,31 @@ import zmq
 from cw_client.errors import DeadlineExceeded, InvalidArgument, error_from_wire
 from cw_client.keys import client_key_pair, make_curve_client, server_public_key
 from cw_client.protocol import DEFAULT_ADDRESS, PROTOCOL_VERSION, pack, request, unpack
+from cw_client.replies import (
+    BenchmarkInfoReply,
+    CancelReply,
+    CloseReply,
+    HelloReply,
+    JobResultReply,
+    JobStatusReply,
+    ListTasksReply,
+    OpenReply,
+    PingReply,
+    ResetReply,
+    ResultsReply,
+    StepReply,
+    SubmitReply,
+    TaskSpecReply,
+    UploadBeginReply,
+    UploadChunkReply,
+)
 
 
 class Client:
     """A connection to one ContactWorld server.
 
     Methods return the reply `body` of their op exactly as docs/protocol.md section 5
-    describes it, so the document is the reference for every field."""
+    describes it, typed by the TypedDicts of `cw_client.replies`."""
 
     def __init__(self, address: str = DEFAULT_ADDRESS, *, timeout_s: float = 30.0, retries: int = 3,
                  name: str = "cw-client", server_key=None, client_key=None, probe_s: float | None = None) -> None:
@@ -144,73 +162,74 @@ class Client:
 
     # --- server ------------------------------------------------------------------------
 
-    def hello(self) -> dict:
+    def hello(self) -> HelloReply:
         """Server and benchmark versions, the ops it knows and its limits."""
-        return self.call("hello", {"client": self.name, "protocol": PROTOCOL_VERSION})
+        return cast(HelloReply, self.call("hello", {"client": self.name, "protocol": PROTOCOL_VERSION}))
 
-    def list_tasks(self) -> dict:
-        return self.call("list_tasks")
+    def list_tasks(self) -> ListTasksReply:
+        return cast(ListTasksReply, self.call("list_tasks"))
 
-    def task_spec(self, task: str, modalities: list[str] | tuple[str, ...] | None = None) -> dict:
-        return self.call("task_spec", _present(task=task, modalities=_list(modalities)))
+    def task_spec(self, task: str, modalities: list[str] | tuple[str, ...] | None = None) -> TaskSpecReply:
+        return cast(TaskSpecReply, self.call("task_spec", _present(task=task, modalities=_list(modalities))))
 
-    def benchmark_info(self) -> dict:
-        return self.call("benchmark_info")
+    def benchmark_info(self) -> BenchmarkInfoReply:
+        return cast(BenchmarkInfoReply, self.call("benchmark_info"))
 
-    def ping(self, session: str | None = None) -> dict:
+    def ping(self, session: str | None = None) -> PingReply:
         """Server time; with a session also its state, and the session's lease is renewed."""
-        return self.call("ping", session=session)
+        return cast(PingReply, self.call("ping", session=session))
 
     # --- sessions ------------------------------------------------------------------------
 
     def open_session(self, task: str, offset: int, pair: int, *,
-                     modalities: list[str] | tuple[str, ...] | None = None, seed: int | None = None) -> dict:
+                     modalities: list[str] | tuple[str, ...] | None = None, seed: int | None = None) -> OpenReply:
         """Open one episode of a benchmark pair; the body carries the session token."""
-        return self.call("open", _present(task=task, offset=int(offset), pair=int(pair),
-                                          modalities=_list(modalities), seed=None if seed is None else int(seed)))
+        return cast(OpenReply, self.call("open", _present(task=task, offset=int(offset), pair=int(pair),
+                                          modalities=_list(modalities), seed=None if seed is None else int(seed))))
 
-    def reset(self, session: str) -> dict:
-        return self.call("reset", session=session)
+    def reset(self, session: str) -> ResetReply:
+        return cast(ResetReply, self.call("reset", session=session))
 
-    def step(self, session: str, action: Any) -> dict:
+    def step(self, session: str, action: Any) -> StepReply:
         """One step; the action travels as a float32 array (the action spec's dtype)."""
         try:
             wire_action = np.asarray(action, dtype=np.float32)
         except (TypeError, ValueError) as error:
             raise InvalidArgument(f"action is not numeric: {error}") from None
-        return self.call("step", {"action": wire_action}, session=session)
+        return cast(StepReply, self.call("step", {"action": wire_action}, session=session))
 
-    def close_session(self, session: str) -> dict:
+    def close_session(self, session: str) -> CloseReply:
         """End the session; the body's `record` is the episode record."""
-        return self.call("close", session=session)
+        return cast(CloseReply, self.call("close", session=session))
 
     # --- checkpoint jobs -----------------------------------------------------------------
 
-    def upload_begin(self, size: int, sha256: str) -> dict:
-        return self.call("upload_begin", {"size": int(size), "sha256": sha256})
+    def upload_begin(self, size: int, sha256: str) -> UploadBeginReply:
+        return cast(UploadBeginReply, self.call("upload_begin", {"size": int(size), "sha256": sha256}))
 
-    def upload_chunk(self, upload: str, offset: int, data: bytes) -> dict:
-        return self.call("upload_chunk", {"upload": upload, "offset": int(offset), "data": bytes(data)})
+    def upload_chunk(self, upload: str, offset: int, data: bytes) -> UploadChunkReply:
+        body = {"upload": upload, "offset": int(offset), "data": bytes(data)}
+        return cast(UploadChunkReply, self.call("upload_chunk", body))
 
     def submit(self, upload: str, task: str, *, pairs_per_offset: int | None = None,
                offsets: list[int] | None = None, seeds: list[int] | None = None, name: str | None = None,
-               rollout_precision: str | None = None) -> dict:
+               rollout_precision: str | None = None) -> SubmitReply:
         """Queue a checkpoint job for a complete upload; omitted options take the server's defaults."""
-        return self.call("submit", _present(upload=upload, task=task, pairs_per_offset=pairs_per_offset,
-                                            offsets=_list(offsets), seeds=_list(seeds), name=name,
-                                            rollout_precision=rollout_precision))
+        body = _present(upload=upload, task=task, pairs_per_offset=pairs_per_offset, offsets=_list(offsets),
+                        seeds=_list(seeds), name=name, rollout_precision=rollout_precision)
+        return cast(SubmitReply, self.call("submit", body))
 
-    def job_status(self, job: str) -> dict:
-        return self.call("job_status", {"job": job})
+    def job_status(self, job: str) -> JobStatusReply:
+        return cast(JobStatusReply, self.call("job_status", {"job": job}))
 
-    def job_result(self, job: str) -> dict:
-        return self.call("job_result", {"job": job})
+    def job_result(self, job: str) -> JobResultReply:
+        return cast(JobResultReply, self.call("job_result", {"job": job}))
 
-    def cancel(self, job: str) -> dict:
-        return self.call("cancel", {"job": job})
+    def cancel(self, job: str) -> CancelReply:
+        return cast(CancelReply, self.call("cancel", {"job": job}))
 
-    def results(self) -> dict:
-        return self.call("results")
+    def results(self) -> ResultsReply:
+        return cast(ResultsReply, self.call("results"))
 
 
 def _decode_reply(frame: bytes) -> dict | None:

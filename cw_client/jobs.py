@@ -23,6 +23,7 @@ from cw_client.client import Client
 from cw_client.errors import Cancelled, DeadlineExceeded, InvalidArgument, NotFound
 from cw_client.metrics import summarise_episodes
 from cw_client.remote_env import RemoteEnv
+from cw_client.replies import BenchmarkInfoReply, JobStatusReply
 
 Policy = Callable[[dict, dict], Any]
 
@@ -34,7 +35,7 @@ class JobFailed(Exception):
 
     code = "JOB_FAILED"
 
-    def __init__(self, status: dict) -> None:
+    def __init__(self, status: JobStatusReply) -> None:
         self.job = status.get("job")
         self.message = status.get("message") or "no message"
         self.log_tail = list(status.get("log_tail") or [])
@@ -72,7 +73,7 @@ def submit_checkpoint(client: Client, path: str | Path, task: str, *, pairs_per_
                          name=name, rollout_precision=rollout_precision)["job"]
 
 
-def wait(client: Client, job: str, *, poll_s: float = 1.0, on_progress: Callable[[dict], None] | None = None,
+def wait(client: Client, job: str, *, poll_s: float = 1.0, on_progress: Callable[[JobStatusReply], None] | None = None,
          timeout_s: float | None = None) -> dict:
     """Poll JOB until it ends and return its metrics summary. `on_progress` gets the status
     whenever its state or progress changed. Raises JobFailed (with the log tail), Cancelled,
@@ -103,7 +104,7 @@ def wait(client: Client, job: str, *, poll_s: float = 1.0, on_progress: Callable
 # --- action streams ----------------------------------------------------------------------
 
 
-def benchmark_pairs(info: dict, task: str, offsets: list[int] | None,
+def benchmark_pairs(info: BenchmarkInfoReply, task: str, offsets: list[int] | None,
                     pairs_per_offset: int | None) -> dict[int, list[int]]:
     """offset -> pair indices to play: the first `pairs_per_offset` of each offset (all by
     default), as a checkpoint job selects them."""

@@ -14,7 +14,7 @@ is counted (`sim_faults`), and is left out of the error statistics rather than a
 """
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any, cast
 
 import numpy as np
@@ -148,11 +148,11 @@ def table(summary: dict) -> str:
     return "\n".join(rows)
 
 
-def leaderboard(results: Iterable[dict]) -> list[dict]:
+def leaderboard(results: Iterable[Mapping[str, Any]]) -> list[dict]:
     """Rank submissions (grouped by name) by success averaged over the tasks they were
     scored on, as the paper averages over tasks. Rows are the `results` op's; where a name
     has several results for one task, the latest finished counts. Ties keep name order."""
-    latest: dict[str, dict[str, dict]] = {}
+    latest: dict[str, dict[str, Mapping[str, Any]]] = {}
     for row in sorted(results, key=lambda r: (r.get("finished") or "", r["job"])):
         latest.setdefault(row["name"], {})[row["task"]] = row
     board: list[dict[str, Any]] = []

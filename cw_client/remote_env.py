@@ -1,25 +1,37 @@
-"""A benchmark pair played through a server session, with the Gymnasium call shape.
+"""A benchmark pair played through a server session, in the shape of a Gymnasium environment.
 
-It mirrors `reset`/`step`/`close` of a Gymnasium environment without importing gymnasium,
-so a policy written against the local environment runs remotely unchanged while this
-package stays thin. The server keeps the episode (and scores it); the lease is renewed by
-every step, so nothing here runs in the background.
+`reset(seed=None, options=None)`, `step` returning (obs, reward, terminated, truncated,
+info), `observation_space` / `action_space` (Box and Dict spaces of `cw_client.spaces`,
+built from the open reply's spec) and `close`, without importing gymnasium, so a policy
+written against the local environment runs remotely unchanged while this package stays
+thin. The server keeps the episode (and scores it); the lease is renewed by every step,
+so nothing here runs in the background.
+
+The step tuple means what it means locally (`cw_server.env.ContactWorldEnv`): `terminated`
+on success (reward 1.0), `truncated` when the episode stopped without it: the pair's step
+budget ran out (the benchmark's time limit, as a local TimeLimit) or the simulator faulted.
+`info` carries the local env's keys that the reply holds: `t`, `errors`, `success`, and
+`sim_fault` when the simulator faulted (locally only then), plus `object_pose`/`ee_pose`
+where a server sends them.
 """
 from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
-
 from cw_client.client import Client
-from cw_client.errors import ProtocolError
+from cw_client.errors import InvalidArgument, ProtocolError
+from cw_client.replies import ArraySpec, Observation
+from cw_client.spaces import Box, Dict
+
+POSE_KEYS = ("object_pose", "ee_pose")  # the local info's poses, passed on where a reply holds them
 
 
 class RemoteEnv:
     """One session: `open` in the constructor, `close` returns the episode record.
 
     `action_spec` and `observation_spec` are the `action` / `observation` maps of the open
-    reply ({shape, dtype, low, high}); `budget` is the pair's step budget."""
+    reply ({shape, dtype, low, high}), `action_space` / `observation_space` the same as
+    spaces; `budget` is the pair's step budget."""
 
     def __init__(self, client: Client, task: str, offset: int, pair: int,
                  modalities: list[str] | tuple[str, ...] | None = None, seed: int = 0) -> None:
@@ -32,8 +44,10 @@ class RemoteEnv:
         self.seed = seed
         self.budget: int = opened["budget"]
         self.modalities: list[str] = list(opened["modalities"])
-        self.action_spec: dict = opened["action"]
-        self.observation_spec: dict = opened["observation"]
+        self.action_spec: ArraySpec = opened["action"]
+        self.observation_spec: dict[str, ArraySpec] = opened["observation"]
+        self.action_space = Box.from_spec(self.action_spec)
+        self.observation_space = Dict.from_spec(self.observation_spec)
         self.idle_timeout_s: float = opened["idle_timeout_s"]
         self.record: dict | None = None
         self.closed = False
@@ -42,18 +56,32 @@ class RemoteEnv:
     def action_shape(self) -> tuple[int, ...]:
         return tuple(self.action_spec["shape"])
 
-    def reset(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-        """Put the pair's initial state in place; info carries `goal_obs`, `budget` and `t`."""
+    def reset(self, *, seed: int | None = None,
+              options: dict[str, Any] | None = None) -> tuple[Observation, dict[str, Any]]:
+        """Put the pair's initial state in place; info carries `goal_obs`, `budget` and `t`.
+
+        The pair fixes the initial state and the goal, and the session's seed is fixed at
+        `open`: SEED may only repeat it (or be None) and OPTIONS must be empty, else
+        InvalidArgument before anything is sent (open another RemoteEnv to change them)."""
+        if seed is not None and seed != self.seed:
+            raise InvalidArgument(f"this session was opened with seed {self.seed}; reset cannot change it to "
+                                  f"{seed} (open a new RemoteEnv with seed={seed})")
+        if options:
+            raise InvalidArgument(f"a benchmark pair's initial state and goal are the server's; reset takes no "
+                                  f"options (got {sorted(options)})")
         body = self.client.reset(self.session)
         return body["obs"], {"goal_obs": body["goal_obs"], "budget": body["budget"], "t": body["t"]}
 
-    def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
-        """(obs, reward, terminated, truncated, info): reward 1.0 and terminated on success,
-        truncated when the budget ran out without it; info has `t`, `errors`, `success`."""
+    def step(self, action: Any) -> tuple[Observation, float, bool, bool, dict[str, Any]]:
+        """(obs, reward, terminated, truncated, info), as the module docstring says."""
         body = self.client.step(self.session, action)
         success = bool(body["success"])
-        truncated = bool(body["done"]) and not success
-        info = {"t": body["t"], "errors": body["errors"], "success": success}
+        truncated = (bool(body["done"]) or bool(body["truncated"])) and not success
+        info: dict[str, Any] = {"t": body["t"], "errors": body["errors"], "success": success}
+        if body.get("sim_fault") is not None:
+            info["sim_fault"] = body["sim_fault"]
+        reply: dict[str, Any] = dict(body)
+        info.update({key: reply[key] for key in POSE_KEYS if key in reply})
         return body["obs"], 1.0 if success else 0.0, success, truncated, info
 
     def close(self) -> dict | None:

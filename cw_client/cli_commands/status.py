@@ -5,19 +5,20 @@ import argparse
 
 from cw_client.cli_commands.common import server_command
 from cw_client.client import Client
+from cw_client.replies import JobStatusReply, Progress
 
 
 def _arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("job", help="job id, as `cw submit` printed it")
 
 
-def progress_text(progress: dict) -> str:
+def progress_text(progress: Progress) -> str:
     """'3/12 episodes'; the total is '?' while the server has not planned the job yet."""
     total = "?" if progress.get("total") is None else progress["total"]
     return f"{progress['done']}/{total} episodes"
 
 
-def format_status(status: dict) -> str:
+def format_status(status: JobStatusReply) -> str:
     lines = [f"{'job':<10} {status['job']}", f"{'name':<10} {status['name']}", f"{'task':<10} {status['task']}",
              f"{'state':<10} {status['state']}",
              f"{'progress':<10} {progress_text(status['progress'])}"]

@@ -9,6 +9,7 @@ from cw_client.cli_commands.status import progress_text
 from cw_client.client import Client
 from cw_client.jobs import submit_checkpoint, wait
 from cw_client.metrics import table
+from cw_client.replies import JobStatusReply
 
 
 def _arguments(parser: argparse.ArgumentParser) -> None:
@@ -23,7 +24,7 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--poll", type=positive_float, default=1.0, help="seconds between status polls with --wait")
 
 
-def _progress(status: dict) -> None:
+def _progress(status: JobStatusReply) -> None:
     print(f"{status['job']}: {status['state']} {progress_text(status['progress'])}", flush=True)
 
 

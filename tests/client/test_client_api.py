@@ -183,6 +183,52 @@ def test_zero_policy_episode_runs_to_its_budget_and_close_returns_the_record(cli
         client.step(env.session, zero)
 
 
+def test_remote_env_has_the_local_envs_spaces_and_step_meaning(client):
+    """Spaces equal the local env's Boxes; the step tuple and info keys mean what they mean
+    locally (the local env replayed from the same pair is the independent truth)."""
+    from cw_server import make_env
+    from cw_server.data.pairs import load_pairs
+    from cw_server.sim.state import SimState
+
+    modalities = ["pointcloud", "wrist"]
+    local = make_env(TASK, modalities=modalities, seed=0)
+    try:
+        with RemoteEnv(client, TASK, 12, 0, modalities=modalities) as env:
+            for key in modalities:
+                box, remote = local.observation_space[key], env.observation_space[key]
+                assert remote.shape == box.shape and remote.dtype == box.dtype, key
+                np.testing.assert_array_equal(remote.low, box.low)
+                np.testing.assert_array_equal(remote.high, box.high)
+            np.testing.assert_array_equal(env.action_space.low, local.action_space.low)
+            np.testing.assert_array_equal(env.action_space.high, local.action_space.high)
+            assert env.action_space.shape == local.action_space.shape == env.action_shape
+            env.action_space.seed(0)
+            assert env.action_space.contains(env.action_space.sample())
+            assert not env.action_space.contains(np.full(6, 2.0, np.float32))
+            with pytest.raises(errors.InvalidArgument, match="seed"):
+                env.reset(seed=1)
+            with pytest.raises(errors.InvalidArgument, match="options"):
+                env.reset(options={"state": None})
+            obs, info = env.reset(seed=0, options={})
+            assert env.observation_space.contains(obs)
+            pair = load_pairs(TASK).with_offset(12)[0]
+            local.reset(options={"state": SimState.from_vector(pair.initial_state, like=local.get_state()),
+                                 "goal": pair.goal})
+            zero = np.zeros(6, np.float32)
+            for _ in range(env.budget):
+                obs, reward, terminated, truncated, info = env.step(zero)
+                _, local_reward, local_terminated, _, local_info = local.step(zero)
+                assert (reward, terminated) == (local_reward, local_terminated)
+                assert set(info) == {"t", "errors", "success"} == set(local_info) - {"object_pose", "ee_pose"}
+                assert info["success"] == local_info["success"]
+                if terminated or truncated:
+                    break
+            # the pair's budget is the benchmark's time limit: spent without success, truncated
+            assert truncated == (not terminated) and info["t"] <= env.budget
+    finally:
+        local.close()
+
+
 def test_stepping_before_reset_is_failed_precondition(client):
     with RemoteEnv(client, TASK, 12, 0) as env:
         with pytest.raises(errors.FailedPrecondition):
