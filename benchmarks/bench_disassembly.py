@@ -34,8 +34,8 @@ import numpy as np
 from pybullet_utils.bullet_client import BulletClient
 
 from cw_server.data import fit_probes
+from cw_server.data.demonstration import run_expert_episode
 from cw_server.data.pairs import EXPERT_NOISE
-from cw_server.data.rollout import run_expert_episode
 from cw_server.data.splits import Split, episode_seed
 from cw_server.env import ContactWorldEnv
 from cw_server.sim.shapes import create_box_body

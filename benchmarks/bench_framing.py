@@ -15,8 +15,8 @@ from __future__ import annotations
 import argparse
 
 from cw_server import make_env
+from cw_server.data.demonstration import run_expert_episode
 from cw_server.data.pairs import EXPERT_NOISE
-from cw_server.data.rollout import run_expert_episode
 from cw_server.sim.cameras import CameraPose, CameraSpec
 from cw_server.sim.framing import FramingCounts, image_counts, pointcloud_counts
 from cw_server.sim.observations import CAMERA, POINTCLOUD_CAMERA

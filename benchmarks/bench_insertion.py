@@ -26,8 +26,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from cw_server.data.demonstration import run_expert_episode
 from cw_server.data.experts.insertion import InsertionExpert
-from cw_server.data.rollout import run_expert_episode
 from cw_server.env import ContactWorldEnv
 from cw_server.tasks.insertion import InsertionContact, InsertionTask
 from cw_server.tasks.registry import make_task

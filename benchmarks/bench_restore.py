@@ -22,7 +22,7 @@ import numpy as np
 
 from cw_client.modalities import tactile_force_field_key
 from cw_server import make_env
-from cw_server.data.rollout import run_expert_episode
+from cw_server.data.demonstration import run_expert_episode
 from cw_server.sim.frames import to_frame
 from cw_server.sim.world import World
 from cw_server.tasks.registry import TASKS

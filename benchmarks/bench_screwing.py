@@ -28,11 +28,11 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 from cw_server import make_env
+from cw_server.data.demonstration import run_expert_episode
 from cw_server.data.experts.base import NoisyExpert
 from cw_server.data.experts.registry import make_expert
 from cw_server.data.experts.screwing import TWIST
 from cw_server.data.pairs import EXPERT_NOISE
-from cw_server.data.rollout import run_expert_episode
 from cw_server.data.splits import Split, episode_seed
 from cw_server.sim.physics import PhysicsConfig
 from cw_server.tasks.registry import TASKS as ALL_TASKS

@@ -32,8 +32,8 @@ import numpy as np
 
 from cw_client.modalities import FINGERS
 from cw_server import make_env
+from cw_server.data.demonstration import run_expert_episode
 from cw_server.data.pairs import EXPERT_NOISE
-from cw_server.data.rollout import run_expert_episode
 from cw_server.data.splits import Split, episode_seed
 from cw_server.sim.tactile.force_field import TaxelKinematics, penalty_force_field
 from cw_server.sim.tactile.sensor import TactileSensor

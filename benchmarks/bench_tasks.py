@@ -24,8 +24,8 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 from cw_server import make_env, success
+from cw_server.data.demonstration import run_expert_episode
 from cw_server.data.pairs import EXPERT_NOISE, OFFSETS, load_pairs, play_pair
-from cw_server.data.rollout import run_expert_episode
 from cw_server.data.splits import Split, episode_seed
 from cw_server.eval.baselines import BASELINES
 from cw_server.sim.state import SimState

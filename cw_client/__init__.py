@@ -1,6 +1,7 @@
-"""Thin ContactWorld client: observation specs now, the wire codec and server client later.
+"""Thin ContactWorld client: the protocol v1 codec and `Client`, `RemoteEnv`, jobs, metrics,
+observation specs, the canonical checkpoint archive and the `cw` command line.
 
 Imports only numpy, pyzmq and msgpack, never torch or pybullet, so any policy process can
-use it.
+use it; the server imports the parts both sides share (codec, specs, metrics, archive).
 """
 __version__ = "0.1.0"

@@ -11,7 +11,7 @@ import sys
 
 from cw_client import __version__
 from cw_client.cli_commands import play, results, status, submit, tasks
-from cw_client.commands import Command, build_parser, run
+from cw_client.cli_commands.dispatch import Command, build_parser, run
 from cw_client.modalities import MODALITY_SPECS
 
 

@@ -1,7 +1,7 @@
 """Where a result came from: code version, git commit and the versions of what it ran on.
 
-Datasets, checkpoints and (later) evaluation summaries all record this, so it is written
-once. Every lookup degrades to None instead of failing (no git, package not installed).
+Datasets, checkpoints and evaluation summaries all record this, so it is written once.
+Every lookup degrades to None instead of failing (no git, package not installed).
 The code version is `cw_client.__version__`, the one place it is written (setup.cfg reads
 it too). The commit comes from git in a checkout; an installed package (a wheel, a Docker
 image) has no `.git`, so it reads `CW_GIT_COMMIT` (the image sets it from a build argument).

@@ -1,22 +1,42 @@
-"""`cw-server demo`, the README's main job, end to end on a one-pair-per-offset slice."""
+"""`cw-server demo`, the README's main job, end to end on its default slice: the numbers
+the README states are computed here by the demo itself, not read from a stored file."""
 from __future__ import annotations
 
 import json
+import re
+from pathlib import Path
+
+import pytest
 
 from cw_server.cli.main import main
 from cw_server.paths import REFERENCE_CHECKPOINT
 
 REFERENCE_SHA256 = "2af909b37190902e43706d2bd3663696da2cbd5e4f35466a52458d15fbe1d8dd"
+README = Path(__file__).resolve().parents[1] / "README.md"
+OFFSETS = ("12", "24", "36", "48")
 
 
-def test_demo_scores_the_reference_through_a_live_server_and_stops_it(tmp_path, capsys):
+def documented_demo_score() -> tuple[float, list[float]]:
+    """The README's promise for the demo slice: overall and per-offset success, as fractions."""
+    text = " ".join(README.read_text().split())
+    found = re.search(r"the reference scores (\d+) % \((\d+) / (\d+) / (\d+) / (\d+) % by offset\)", text)
+    assert found, "the README no longer states the demo's score in the form this test reads"
+    overall, *per_offset = (int(n) / 100 for n in found.groups())
+    return overall, per_offset
+
+
+@pytest.mark.timeout(1800)  # 20 episodes: 32 s on 2 idle cores, many minutes on shared ones
+def test_demo_scores_the_reference_as_the_readme_says_and_stops_the_server(tmp_path, capsys):
     out = tmp_path / "out"
-    assert main(["demo", "--pairs-per-offset", "1", "--out", str(out), "--state-dir", str(tmp_path / "state")]) == 0
+    assert main(["demo", "--out", str(out), "--state-dir", str(tmp_path / "state")]) == 0
     summary = json.loads((out / "metrics_summary.json").read_text())
     assert summary["submission"] == {"kind": "checkpoint", "name": REFERENCE_SHA256[:12],
                                      "checkpoint_sha256": REFERENCE_SHA256}
-    assert [len(summary["benchmark"]["pairs"][o]) for o in ("12", "24", "36", "48")] == [1, 1, 1, 1]
-    assert len(summary["episodes"]) == 4 and summary["provenance"]["torch"]
+    assert [summary["benchmark"]["pairs"][o] for o in OFFSETS] == [[0, 1, 2, 3, 4]] * 4
+    assert len(summary["episodes"]) == 20 and summary["provenance"]["torch"]
+    overall, per_offset = documented_demo_score()
+    assert summary["overall"]["success_rate"]["mean"] == pytest.approx(overall, abs=1e-9)
+    assert [summary["per_offset"][o]["success_rate"]["mean"] for o in OFFSETS] == pytest.approx(per_offset, abs=1e-9)
     printed = capsys.readouterr()
     assert "success" in printed.out and "all" in printed.out.splitlines()[-2]
     # the job went through the server's queue, and the server is gone again

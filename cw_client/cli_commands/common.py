@@ -10,8 +10,8 @@ from collections.abc import Callable
 import zmq
 
 from cw_client import __version__
+from cw_client.cli_commands.dispatch import Command
 from cw_client.client import Client
-from cw_client.commands import Command
 from cw_client.errors import ProtocolError
 from cw_client.jobs import JobFailed
 from cw_client.settings import load_settings

@@ -4,7 +4,8 @@ Starts a server on a free loopback port with a fresh state folder, submits the b
 reference checkpoint through the thin client exactly as a user would (chunked upload,
 sha256, job queue), shows progress, prints the metrics table, writes metrics_summary.json
 and stops the server. The default slice is the first 5 pairs of each goal offset of
-`insertion_usb` (20 episodes, about a minute on 2 cores); `--full` plays all 400.
+`insertion_usb` (20 episodes, about 30 s on 2 idle cores, where the reference scores the
+README's 15 %); `--full` plays all 400.
 """
 from __future__ import annotations
 

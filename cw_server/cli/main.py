@@ -4,8 +4,8 @@ from __future__ import annotations
 import sys
 
 from cw_client import __version__
-from cw_client.commands import Command, build_parser, run
-from cw_server.cli import collect, demo, evaluate, keys, pairs, render, rollout, serve, tasks
+from cw_client.cli_commands.dispatch import Command, build_parser, run
+from cw_server.cli import collect, demo, evaluate, keys, pairs, prediction_error, render, serve, tasks
 from cw_server.paths import MissingAssetError
 
 COMMANDS = {
@@ -17,8 +17,8 @@ COMMANDS = {
     "tasks": Command("list the tasks with their benchmark pairs", tasks.add_arguments, tasks.run),
     "pairs": Command("rebuild or check the held-out initial-goal pairs", pairs.add_arguments, pairs.run),
     "evaluate": Command("score a world-model checkpoint on held-out pairs", evaluate.add_arguments, evaluate.run),
-    "rollout-eval": Command("latent prediction error vs horizon with true, zero and random actions",
-                            rollout.add_arguments, rollout.run),
+    "prediction-error": Command("latent prediction error vs rollout horizon with true, zero and random actions",
+                                prediction_error.add_arguments, prediction_error.run, aliases=("rollout-eval",)),
     "collect": Command("record expert demonstrations into a resumable zarr dataset",
                        collect.add_arguments, collect.run),
 }

@@ -11,8 +11,8 @@ import argparse
 from pathlib import Path
 
 from cw_client.modalities import ALL_MODALITIES, tactile_force_field_key
+from cw_server.data.demonstration import run_expert_episode
 from cw_server.data.pairs import EXPERT_NOISE
-from cw_server.data.rollout import run_expert_episode
 from cw_server.env import make_env
 from cw_server.viz.figures import contact_sheet, modality_image, save_png
 

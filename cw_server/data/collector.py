@@ -30,8 +30,8 @@ from cw_server.data.dataset import (
     dataset_specs,
     read_manifest,
 )
+from cw_server.data.demonstration import run_expert_episode
 from cw_server.data.pairs import read_manifest as read_benchmark_manifest
-from cw_server.data.rollout import run_expert_episode
 from cw_server.data.splits import Split, episode_seed
 from cw_server.env import ContactWorldEnv, make_env
 from cw_server.sim.state import SimState

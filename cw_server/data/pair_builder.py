@@ -25,8 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from cw_server.data.demonstration import run_expert_episode
 from cw_server.data.pairs import BUDGETS, EXPERT_NOISE, OFFSETS, PAIR_DRAW_SEED, PAIRS_PER_OFFSET, TaskPairs
-from cw_server.data.rollout import run_expert_episode
 from cw_server.data.splits import Split, episode_seed
 from cw_server.env import ContactWorldEnv, make_env
 from cw_server.sim.state import SimState

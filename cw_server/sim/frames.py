@@ -1,11 +1,14 @@
 """Poses of bodies and links as 7-vectors (xyz + xyzw) and the transforms between frames.
 
-One definition for the whole simulator: a link's pose is its inertial frame (what
-`getLinkState` reports first and what collision-shape offsets are relative to), the base's
-is `getBasePositionAndOrientation`. Link poses are always computed by forward kinematics
-from the current joint positions: without it PyBullet returns the transform cached during
-the last physics step (measured 10 um off for a moving finger), and that cache is also
-refreshed as a side effect of any other FK call, so readings would depend on call order.
+The two poses a link has, each defined once for the whole simulator: `frame_pose`, its
+inertial frame (what `getLinkState` reports first and what collision-shape offsets are
+relative to; the base's is `getBasePositionAndOrientation`), used for the task bodies and
+every observation of them; and `link_frame_pose`, the URDF link frame, which is what
+inverse kinematics solves for, used for the robot's end effector and hand (`Robot`). Link
+poses are always computed by forward kinematics from the current joint positions: without
+it PyBullet returns the transform cached during the last physics step (measured 10 um off
+for a moving finger), and that cache is also refreshed as a side effect of any other FK
+call, so readings would depend on call order.
 """
 from __future__ import annotations
 
@@ -21,6 +24,12 @@ def frame_pose(client: BulletClient, body: int, link: int = BASE) -> np.ndarray:
     else:
         position, orientation = client.getLinkState(body, link, computeForwardKinematics=True)[:2]
     return np.concatenate([position, orientation]).astype(float)
+
+
+def link_frame_pose(client: BulletClient, body: int, link: int) -> tuple[np.ndarray, np.ndarray]:
+    """LINK's URDF link frame (the frame IK targets): world position and xyzw quaternion."""
+    state = client.getLinkState(body, link, computeForwardKinematics=True)
+    return np.array(state[4]), np.array(state[5])
 
 
 def rotation_matrix(pose: np.ndarray) -> np.ndarray:

@@ -12,6 +12,7 @@ from pybullet_utils.bullet_client import BulletClient
 
 from cw_client.modalities import FINGERS, LEFT, RIGHT
 from cw_server.paths import PANDA_URDF, require
+from cw_server.sim.frames import link_frame_pose
 
 ARM_JOINT_NAMES = tuple(f"panda_joint{i}" for i in range(1, 8))
 FINGER_JOINT_NAMES = {LEFT: "panda_finger_joint1", RIGHT: "panda_finger_joint2"}
@@ -126,13 +127,12 @@ class Panda:
         return np.array([s[0] for s in self.client.getJointStates(self.body, self.finger_joints)])
 
     def ee_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        """End-effector (grasp target) position and xyzw quaternion in the world frame."""
-        state = self.client.getLinkState(self.body, self.ee_link, computeForwardKinematics=True)
-        return np.array(state[4]), np.array(state[5])
+        """End-effector (grasp target) link frame: position and xyzw quaternion in the world frame."""
+        return link_frame_pose(self.client, self.body, self.ee_link)
 
     def link_pose(self, link: int) -> tuple[np.ndarray, np.ndarray]:
-        state = self.client.getLinkState(self.body, link, computeForwardKinematics=True)
-        return np.array(state[4]), np.array(state[5])
+        """LINK's URDF link frame (`frames.link_frame_pose`)."""
+        return link_frame_pose(self.client, self.body, link)
 
     def solve_ik(self, position: np.ndarray, orientation: np.ndarray) -> np.ndarray:
         """Arm joint angles that put the end effector at the pose, iterated from the current

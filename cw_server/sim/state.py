@@ -1,6 +1,6 @@
 """The complete simulator state as explicit numbers.
 
-Everything needed to resume a rollout: robot joints, every free body's pose and velocity,
+Everything needed to resume an episode: robot joints, every free body's pose and velocity,
 task-specific joints and constraints, and the controller's target. Held-out benchmark
 pairs store these numbers rather than PyBullet's binary snapshots, which carry no
 cross-version or cross-machine guarantee.

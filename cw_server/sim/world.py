@@ -6,7 +6,7 @@ manipulated object. Every rebuild makes a new scene, so all per-world task state
 ids, a fit's engagement, a thread's target) lives in `world.scene`, never in the task.
 
 Restoring a state rebuilds the world from scratch and writes the state's numbers into it,
-so no contact cache or warm-start data from an earlier rollout can leak in: a restored
+so no contact cache or warm-start data from an earlier episode can leak in: a restored
 state plus the same actions gives the same trajectory in any process, and the held-out
 pairs are built that way (their goals are reached by construction).
 

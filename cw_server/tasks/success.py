@@ -1,6 +1,6 @@
 """The paper's success criterion and the pose errors behind it.
 
-A rollout succeeds only when both the manipulated object and the end effector are within
+An episode succeeds only when both the manipulated object and the end effector are within
 1 cm and 15 degrees of the goal, orientation error being 2 * acos(|q1 . q2|).
 
 A pair is *hard* when it starts far from solved: an initial error above twice its

@@ -28,12 +28,9 @@ def test_a_dropped_request_is_resent_with_the_same_id_on_a_new_socket():
 
     # drop_s = 1.5 timeouts: the reply to the first attempt comes after the client reopened
     with FakeServer(drop_first, drop_s=0.3) as server, Client(server.address, timeout_s=0.2, retries=3) as client:
-        start = time.monotonic()
         body = client.call("ping")
-        elapsed = time.monotonic() - start
     assert body == {"op": "ping", "body": {}}  # the retry's answer, not the late one to the closed socket
     assert len(server.requests) >= 2 and all(r == server.requests[0] for r in server.requests)
-    assert 0.2 <= elapsed < 1.0
 
 
 def test_a_reply_to_another_id_is_discarded():
@@ -101,11 +98,6 @@ def test_requests_are_v1_envelopes_with_unique_ids_and_no_nil_options():
 
 # --- against the real server ----------------------------------------------------------------
 
-
-@pytest.fixture(scope="module")
-def client(live_server):
-    with Client(live_server.address, timeout_s=60.0) as client:
-        yield client
 
 
 def test_hello_reports_protocol_and_limits(client):

@@ -104,11 +104,6 @@ def test_upload_sends_in_order_chunks_of_the_servers_size():
 # --- against the real server --------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def client(live_server):
-    with Client(live_server.address, timeout_s=60.0) as client:
-        yield client
-
 
 def test_submit_and_wait_return_the_jobs_summary(client):
     job = submit_checkpoint(client, REFERENCE, TASK, pairs_per_offset=1, offsets=[12], name="reference")

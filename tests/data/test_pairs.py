@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from cw_server import make_env, success
+from cw_server.data.demonstration import run_expert_episode
 from cw_server.data.pair_builder import build_pairs
 from cw_server.data.pairs import (
     BENCHMARK_MAJOR,
@@ -25,7 +26,6 @@ from cw_server.data.pairs import (
     read_manifest,
     write_benchmark,
 )
-from cw_server.data.rollout import run_expert_episode
 from cw_server.data.splits import HELDOUT_SEED_BASE
 from cw_server.sim.state import SimState
 

@@ -30,8 +30,9 @@ def test_evaluate_plays_a_slice_of_every_offset_and_writes_a_summary(checkpoint,
     summary = json.loads((out / "metrics_summary.json").read_text())
     assert summary["format"] == "contactworld-metrics/1"
     assert set(summary["per_offset"]) == {str(o) for o in OFFSETS}
-    assert all(row["pairs"] == 1 and 0.0 <= row["success_rate"]["mean"] <= 1.0
-               for row in summary["per_offset"].values())
+    solved = {str(e["offset"]): float(e["success"]) for e in summary["episodes"]}  # one pair per offset
+    assert {o: (row["pairs"], row["success_rate"]["mean"]) for o, row in summary["per_offset"].items()} == {
+        o: (1, solved[o]) for o in solved}
     assert len(summary["submission"]["checkpoint_sha256"]) == 64
     assert summary["benchmark"]["version"].startswith("cw-bench-")
     assert summary["provenance"]["checkpoint_sha256"] == summary["submission"]["checkpoint_sha256"]
@@ -74,13 +75,13 @@ def test_evaluate_refuses_a_pickle_in_place_of_a_checkpoint(tmp_path, capsys):
     assert "cw-server evaluate" in capsys.readouterr().err
 
 
-def test_rollout_eval_reports_errors_per_horizon_for_true_zero_and_random_actions(checkpoint, tmp_path, capsys):
+def test_prediction_error_reports_errors_per_horizon_for_true_zero_and_random_actions(checkpoint, tmp_path, capsys):
     from cw_server.data.collector import CollectConfig, collect
 
     data = tmp_path / "heldout.zarr"
     collect(CollectConfig(task="insertion_usb", out=data, episodes=1,
                           modalities=(POINTCLOUD, tactile_force_field_key("right")), progress=False), stream=None)
-    assert cw_server(["rollout-eval", "--checkpoint", str(checkpoint), "--data", str(data), "--episodes", "1",
+    assert cw_server(["prediction-error", "--checkpoint", str(checkpoint), "--data", str(data), "--episodes", "1",
                       "--horizon", "3", "--json"]) == 0
     out = capsys.readouterr().out
     report = json.loads(out[out.index("{"):])

@@ -14,7 +14,6 @@ import pickle
 import random
 import struct
 import tarfile
-import time
 import zipfile
 from pathlib import Path
 
@@ -391,10 +390,15 @@ def test_oversized_config_is_refused_before_reading(tmp_path, files):
 def test_oversized_weights_are_refused_before_reading(tmp_path, files):
     folder = write_folder(tmp_path, files[0], b"")
     os.truncate(folder / "model.safetensors", 2**40)  # 1 TiB sparse file
-    start = time.perf_counter()
-    with pytest.raises(CheckpointTooLarge, match="model.safetensors"):
-        load_checkpoint(folder)
-    assert time.perf_counter() - start < 2
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("the oversized file was read")
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(ck.archive.Blob, "read", forbidden)
+        patch.setattr(ck.archive.Blob, "read_all", forbidden)
+        with pytest.raises(CheckpointTooLarge, match="model.safetensors"):
+            load_checkpoint(folder)
     with pytest.raises(CheckpointTooLarge):
         load_checkpoint(write_folder(tmp_path, files[0], files[1], name="b"), max_bytes=len(files[1]) - 1)
     archive = tmp_path / "big.tar"

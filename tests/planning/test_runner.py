@@ -13,7 +13,7 @@ import torch
 from cw_server import make_env
 from cw_server.data.pairs import goal_observation, load_pairs
 from cw_server.planning.cem import CEMConfig, CEMPlanner
-from cw_server.planning.rollout_eval import latent_prediction_error, prediction_error_from_arrays
+from cw_server.planning.prediction_error import latent_prediction_error, prediction_error_from_arrays
 from cw_server.planning.runner import EpisodeRecord, run_pair, run_pairs, run_pairs_parallel
 from cw_server.sim.state import SimState
 from cw_server.tasks.success import pose_errors

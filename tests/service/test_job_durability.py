@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import time
 
 import pytest
 
@@ -136,5 +135,4 @@ def test_a_server_killed_hard_leaves_no_job_process_behind(state):
     assert job_processes(job), "the job runs in its own process"
     server.process.send_signal(signal.SIGKILL)
     server.process.wait(10)
-    time.sleep(2)
-    assert job_processes(job) == [], "an evaluation process outlived its server"
+    wait_until(lambda: job_processes(job) == [], 30, "the evaluation process to end with its server")

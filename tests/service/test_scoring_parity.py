@@ -6,7 +6,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cw_client.client import Client
 from cw_client.jobs import play_benchmark, submit_checkpoint, wait
 from cw_client.metrics import summarise_episodes
 from cw_server.paths import REFERENCE_CHECKPOINT, REFERENCE_TASK
@@ -14,11 +13,6 @@ from cw_server.paths import REFERENCE_CHECKPOINT, REFERENCE_TASK
 SLICE = {"pairs_per_offset": 2, "offsets": [12]}
 TIMING = {"plan_ms_median"}
 
-
-@pytest.fixture(scope="module")
-def client(live_server):
-    with Client(live_server.address, timeout_s=60.0) as client:
-        yield client
 
 
 @pytest.fixture(scope="module")

@@ -10,6 +10,7 @@ import numpy as np
 from cw_client.modalities import POINTCLOUD, tactile_force_field_key
 from cw_server import make_env
 from cw_server.sim.state import SimState
+from tests.conftest import replay
 
 MODALITIES = (POINTCLOUD, tactile_force_field_key("right"))
 ACTIONS = np.random.default_rng(7).uniform(-1, 1, size=(8, 6)).round(6)
@@ -34,14 +35,10 @@ with open(payload["out"], "w") as out:  # stdout carries PyBullet banners
 """
 
 
-def _replay(env, state: SimState):
-    env.reset(options={"state": state})
-    states, fields = [], []
-    for action in ACTIONS:
-        obs, *_ = env.step(action)
-        states.append(env.get_state().to_vector())
-        fields.append(obs[MODALITIES[1]])
-    return np.array(states), np.array(fields)
+def _replay(env, state: SimState) -> tuple[np.ndarray, np.ndarray]:
+    """State vectors and force fields of ACTIONS replayed from STATE."""
+    states, fields = replay(env, state, ACTIONS, probe=lambda env, obs: obs[MODALITIES[1]])
+    return states, np.array(fields)
 
 
 def _start_state(env) -> SimState:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from cw_server import make_env
-from cw_server.data.rollout import run_expert_episode
+from cw_server.data.demonstration import run_expert_episode
 from cw_server.tasks.registry import TASKS
 from cw_server.tasks.success import pose_errors
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from cw_server import make_env
+from cw_server.data.demonstration import run_expert_episode
 from cw_server.data.pairs import EXPERT_NOISE, load_pairs
-from cw_server.data.rollout import run_expert_episode
 from cw_server.sim.controller import Workspace
 from cw_server.sim.state import SimState
 from cw_server.tasks.registry import TASKS, make_task

@@ -7,7 +7,8 @@ import pytest
 
 from cw_server import make_env
 from cw_server.data import fit_probes
-from cw_server.data.rollout import run_expert_episode
+from cw_server.data.demonstration import run_expert_episode
+from tests.conftest import replay
 
 TASKS = ("disassembly_barbed_spike", "disassembly_barbed_flat", "disassembly_lidded_loose")
 SPIKE, FLAT, LID = TASKS
@@ -145,17 +146,6 @@ def test_sideways_only_the_walls_resist(task_id):
         env.close()
 
 
-def _replay(env, state, actions):
-    env.reset(options={"state": state})
-    np.testing.assert_array_equal(env.get_state().task_state, state.task_state)
-    vectors, engaged = [], []
-    for action in actions:
-        env.step(action)
-        vectors.append(env.get_state().to_vector())
-        engaged.append(env.scene.engaged)
-    return np.array(vectors), engaged
-
-
 @pytest.mark.parametrize("task_id", TASKS)
 def test_a_restored_mid_release_state_replays_bit_identically(task_id):
     env = make_env(task_id, seed=0)
@@ -168,10 +158,12 @@ def test_a_restored_mid_release_state_replays_bit_identically(task_id):
         assert lifts[index] > 0.001
         state, actions = episode.states[index], episode.actions[index:index + 4]
         assert state.task_state[0] == 1.0  # engaged
-        first, engaged = _replay(env, state, actions)
+        env.reset(options={"state": state})
+        np.testing.assert_array_equal(env.get_state().task_state, state.task_state)
+        first, engaged = replay(env, state, actions, probe=lambda env, obs: env.scene.engaged)
         env.reset(seed=3)  # an unrelated episode in between must not leak into the replay
         env.step(np.r_[np.zeros(6), 1.0])
-        second, _ = _replay(env, state, actions)
+        second, _ = replay(env, state, actions)
         np.testing.assert_array_equal(first, second)
         assert np.abs(np.diff(first, axis=0)).max() > 1e-4, "the replay must actually move"
         if task_id == SPIKE:  # the spike lets go within these steps, and stays released on restore

@@ -10,6 +10,7 @@ from cw_server import make_env
 from cw_server.data.experts.base import NoisyExpert
 from cw_server.data.experts.registry import make_expert
 from cw_server.sim.cameras import CameraSpec, render
+from tests.conftest import replay
 
 SEARCH, NORMAL, DIM = "exploration_search", "exploration_sorting_normal", "exploration_sorting_dim"
 FIELDS = tuple(tactile_force_field_key(f) for f in FINGERS)
@@ -144,20 +145,15 @@ def test_a_restored_mid_episode_state_replays_bit_identically(task_id, seed, war
         light = env.world.scene.light_color
         actions = [agent.act(env.world) for _ in range(6)]
 
-        def replay():
-            env.reset(options={"state": state})
-            assert env.world.scene.light_color == light
-            vectors, fields = [], []
-            for action in actions:
-                obs, *_ = env.step(action)
-                vectors.append(env.get_state().to_vector())
-                fields.append(obs[FIELDS[0]])
-            return np.array(vectors), np.array(fields)
+        def replayed() -> tuple[np.ndarray, np.ndarray]:
+            vectors, fields = replay(env, state, actions, probe=lambda env, obs: obs[FIELDS[0]])
+            assert env.world.scene.light_color == light  # restored with the state, not redrawn
+            return vectors, np.array(fields)
 
-        first = replay()
+        first = replayed()
         env.reset(seed=5)  # an unrelated episode in between
         env.step(np.r_[np.ones(6), 1.0])
-        second = replay()
+        second = replayed()
         np.testing.assert_array_equal(first[0], second[0])
         np.testing.assert_array_equal(first[1], second[1])
         assert np.abs(np.diff(first[0], axis=0)).max() > 1e-3, "the replay must actually move"

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from cw_server import make_env
+from cw_server.data.demonstration import run_expert_episode
 from cw_server.data.experts.insertion import InsertionExpert
-from cw_server.data.rollout import run_expert_episode
 from cw_server.env import ContactWorldEnv
 from cw_server.tasks.insertion import InsertionTask
 from cw_server.tasks.registry import make_task

@@ -11,6 +11,7 @@ from cw_server.data.experts.registry import make_expert
 from cw_server.sim.physics import PhysicsConfig
 from cw_server.tasks.registry import make_task
 from cw_server.tasks.screwing import PART_LINK, THREAD_TOLERANCE
+from tests.conftest import replay
 
 TASKS = ("screwing_bulb", "screwing_nut", "screwing_valve")
 SEED = 0
@@ -20,7 +21,7 @@ V1_GRIPPER = PhysicsConfig(finger_gear_force=100.0)  # the finger coupling befor
 
 
 @pytest.fixture(scope="module")
-def rollouts():
+def demonstrations():
     """One noisy expert demonstration per task (seeded), with the per-step readings the
     tests below check and a mid-twist state to restore."""
     results = {}
@@ -74,8 +75,8 @@ def test_builds_resets_and_starts_incomplete(task_id):
 
 
 @pytest.mark.parametrize("task_id", TASKS)
-def test_expert_completes(rollouts, task_id):
-    record = rollouts[task_id]
+def test_expert_completes(demonstrations, task_id):
+    record = demonstrations[task_id]
     assert record["completed"], f"{task_id}: angle {np.degrees(record['angle'][-1]):.0f} deg"
     steps = len(record["actions"])
     assert 100 < steps < make_task(task_id).spec.max_episode_steps
@@ -85,18 +86,18 @@ def test_expert_completes(rollouts, task_id):
 
 
 @pytest.mark.parametrize("task_id", ("screwing_bulb", "screwing_nut"))
-def test_the_part_advances_along_its_thread(rollouts, task_id):
+def test_the_part_advances_along_its_thread(demonstrations, task_id):
     task = make_task(task_id)
-    record = rollouts[task_id]
+    record = demonstrations[task_id]
     expected = task.mechanics.pitch * record["angle"] / (2 * np.pi)
     np.testing.assert_allclose(record["slide"], expected, atol=THREAD_TOLERANCE)
     assert record["slide"][-1] > 1.4 * task.mechanics.pitch  # well over a turn's worth of descent
 
 
 @pytest.mark.parametrize("task_id", ("screwing_bulb", "screwing_nut"))
-def test_a_released_part_keeps_its_angle(rollouts, task_id):
+def test_a_released_part_keeps_its_angle(demonstrations, task_id):
     """While the open hand twists back, stiction holds the part where it was left."""
-    record = rollouts[task_id]
+    record = demonstrations[task_id]
     untwisting = np.flatnonzero(record["phase"] == experts.UNTWIST)
     assert len(untwisting) > 50
     drift = np.abs(record["angle"][untwisting] - record["angle"][untwisting - 1])
@@ -162,24 +163,16 @@ def test_friction_torque_holds_and_breaks_away(task_id):
 
 
 @pytest.mark.parametrize("task_id", TASKS)
-def test_a_restored_mid_twist_state_replays_bit_identically(rollouts, task_id):
-    record = rollouts[task_id]
+def test_a_restored_mid_twist_state_replays_bit_identically(demonstrations, task_id):
+    record = demonstrations[task_id]
     state, index = record["snapshot"]
     actions = record["actions"][index:index + REPLAY_STEPS]
     env = make_env(task_id, seed=SEED)
     try:
-        def replay():
-            env.reset(options={"state": state})
-            vectors = []
-            for action in actions:
-                env.step(action)
-                vectors.append(env.get_state().to_vector())
-            return np.array(vectors)
-
-        first = replay()
+        first, _ = replay(env, state, actions)
         env.reset(seed=5)  # an unrelated episode in between must not leak in
         env.step(np.r_[np.zeros(6), 1.0])
-        second = replay()
+        second, _ = replay(env, state, actions)
         np.testing.assert_array_equal(first, second)
         turned = env.get_state().task_state[2] - state.task_state[2]  # joint angle, in the state
         assert abs(turned) > np.deg2rad(2.0), "the replay must turn the part"

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 from cw_server import ContactWorldEnv
+from cw_server.data.demonstration import run_expert_episode
 from cw_server.data.experts.base import NoisyExpert
 from cw_server.data.experts.registry import make_expert
-from cw_server.data.rollout import run_expert_episode
 from cw_server.tasks.registry import TASKS, make_task
 
 STEPS = 12

@@ -15,6 +15,7 @@ class Command:
     help: str
     add_arguments: Callable[[argparse.ArgumentParser], None]
     run: Callable[[argparse.Namespace], int]
+    aliases: tuple[str, ...] = ()  # former names that still work
 
 
 def build_parser(prog: str, description: str, version: str, commands: dict[str, Command]) -> argparse.ArgumentParser:
@@ -22,7 +23,7 @@ def build_parser(prog: str, description: str, version: str, commands: dict[str, 
     parser.add_argument("--version", action="version", version=f"{prog} {version}")
     subparsers = parser.add_subparsers(dest="command", required=True)
     for name, command in commands.items():
-        sub = subparsers.add_parser(name, help=command.help)
+        sub = subparsers.add_parser(name, help=command.help, aliases=list(command.aliases))
         command.add_arguments(sub)
         sub.set_defaults(run=command.run)
     return parser

@@ -1,4 +1,5 @@
-"""`cw-server rollout-eval`: latent prediction error versus rollout horizon on held-out data.
+"""`cw-server prediction-error` (formerly `rollout-eval`): latent prediction error versus
+rollout horizon on held-out data.
 
 For each window of a dataset's episodes the first frame is encoded and rolled out with
 the recorded, zero and uniform random actions; the table is the mean squared error against
@@ -27,13 +28,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from cw_server.model.checkpoint import CheckpointError, load_checkpoint  # torch: only when run
-    from cw_server.planning.rollout_eval import ACTION_KINDS, latent_prediction_error
+    from cw_server.planning.prediction_error import ACTION_KINDS, latent_prediction_error
 
     try:
         model = load_checkpoint(args.checkpoint).model
         dataset = load_dataset(args.data)
     except (CheckpointError, OSError, ValueError) as error:
-        print(f"cw-server rollout-eval: {error}", file=sys.stderr)
+        print(f"cw-server prediction-error: {error}", file=sys.stderr)
         return 2
     keys = model.config.modalities + ("action",)
     episodes = [dataset.episode(i, keys) for i in range(min(args.episodes, len(dataset)))]
