@@ -134,3 +134,14 @@ def test_cw_submit_wait_then_status_and_results(live_server, capsys):
     board = results[results.index("") + 1:]
     assert board[0].split()[:3] == ["rank", "name", "tasks"]
     assert any(line.split()[1:3] == ["cli-reference", "1"] for line in board[1:])
+
+
+def test_a_former_command_name_still_runs_its_command():
+    from cw_client.cli_commands.dispatch import Command, build_parser, run
+
+    ran = []
+    commands = {"prediction-error": Command("help", lambda parser: parser.add_argument("--n", type=int),
+                                            lambda args: ran.append(args.n) or 0, aliases=("rollout-eval",))}
+    parser = build_parser("prog", "test", "0", commands)
+    assert run(parser, ["rollout-eval", "--n", "3"]) == 0 and run(parser, ["prediction-error", "--n", "4"]) == 0
+    assert ran == [3, 4]
