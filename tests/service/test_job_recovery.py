@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import time
 
 import pytest
 
@@ -59,11 +58,11 @@ def test_cancel_answers_at_once_although_the_process_does_not_stop(server):
         wait_job(raw, job, until=lambda s: s["state"] == "running" and job_processes(job))
         (pid,) = job_processes(job)
         os.kill(pid, signal.SIGSTOP)  # a stopped process does not act on SIGTERM
-        started = time.monotonic()
         assert raw.ok("cancel", {"job": job}) == {"job": job, "state": "cancelled"}
         assert raw.ok("ping")["time"] > 0
-        answered_s = time.monotonic() - started
+        # Answered while the stopped process still exists (it ignores SIGTERM and is killed
+        # only 10 s later): the loop did not wait for it.
+        assert pid_alive(pid), "cancel was answered only after the job process ended"
         assert raw.ok("job_status", {"job": job})["state"] == "cancelled"
         wait_until(lambda: not pid_alive(pid), 30, "the stopped job process to be killed")
         assert raw.ok("job_status", {"job": job})["state"] == "cancelled"
-    assert answered_s < 5, f"cancel and the next ping took {answered_s:.1f} s: the loop waited for the process"
