@@ -10,9 +10,7 @@ with the same `cw_client.metrics` function: for development, never for a leaderb
 from __future__ import annotations
 
 import hashlib
-import io
 import platform
-import tarfile
 import time
 from collections.abc import Callable
 from datetime import UTC, datetime
@@ -22,12 +20,12 @@ from typing import Any
 import numpy as np
 
 import cw_client
+from cw_client.checkpoint_archive import canonical_tar, folder_members
 from cw_client.client import Client
 from cw_client.errors import Cancelled, DeadlineExceeded, InvalidArgument, NotFound
 from cw_client.metrics import summarise_episodes
 from cw_client.remote_env import RemoteEnv
-
-CHECKPOINT_MEMBERS = ("config.json", "model.safetensors")  # the canonical archive order
+from cw_client.replies import BenchmarkInfoReply, JobStatusReply
 
 Policy = Callable[[dict, dict], Any]
 
@@ -39,7 +37,7 @@ class JobFailed(Exception):
 
     code = "JOB_FAILED"
 
-    def __init__(self, status: dict) -> None:
+    def __init__(self, status: JobStatusReply) -> None:
         self.job = status.get("job")
         self.message = status.get("message") or "no message"
         self.log_tail = list(status.get("log_tail") or [])
@@ -50,26 +48,13 @@ class JobFailed(Exception):
 
 
 def checkpoint_archive(path: str | Path) -> bytes:
-    """The bytes to upload for PATH: a checkpoint folder as a plain ustar archive of
-    config.json then model.safetensors with fixed metadata (the server's canonical form, so
-    the sha256 is the one its results report), or an existing archive file as it is."""
+    """The bytes to upload for PATH: a checkpoint folder as its canonical archive
+    (`cw_client.checkpoint_archive`, so the sha256 is the one the server's results report),
+    or an existing archive file as it is."""
     path = Path(path)
     if path.is_file():
         return path.read_bytes()
-    if not path.is_dir():
-        raise FileNotFoundError(f"no checkpoint folder or archive at {path}")
-    missing = [name for name in CHECKPOINT_MEMBERS if not (path / name).is_file()]
-    if missing:
-        raise FileNotFoundError(f"checkpoint folder {path} lacks {missing}")
-    out = io.BytesIO()
-    with tarfile.open(fileobj=out, mode="w", format=tarfile.USTAR_FORMAT) as tf:
-        for name in CHECKPOINT_MEMBERS:
-            data = (path / name).read_bytes()
-            info = tarfile.TarInfo(name)
-            info.size = len(data)
-            info.mode, info.mtime, info.uid, info.gid, info.uname, info.gname = 0o644, 0, 0, 0, "", ""
-            tf.addfile(info, io.BytesIO(data))
-    return out.getvalue()
+    return canonical_tar(folder_members(path))
 
 
 def upload(client: Client, data: bytes) -> str:
@@ -90,7 +75,7 @@ def submit_checkpoint(client: Client, path: str | Path, task: str, *, pairs_per_
                          name=name, rollout_precision=rollout_precision)["job"]
 
 
-def wait(client: Client, job: str, *, poll_s: float = 1.0, on_progress: Callable[[dict], None] | None = None,
+def wait(client: Client, job: str, *, poll_s: float = 1.0, on_progress: Callable[[JobStatusReply], None] | None = None,
          timeout_s: float | None = None) -> dict:
     """Poll JOB until it ends and return its metrics summary. `on_progress` gets the status
     whenever its state or progress changed. Raises JobFailed (with the log tail), Cancelled,
@@ -121,7 +106,7 @@ def wait(client: Client, job: str, *, poll_s: float = 1.0, on_progress: Callable
 # --- action streams ----------------------------------------------------------------------
 
 
-def benchmark_pairs(info: dict, task: str, offsets: list[int] | None,
+def benchmark_pairs(info: BenchmarkInfoReply, task: str, offsets: list[int] | None,
                     pairs_per_offset: int | None) -> dict[int, list[int]]:
     """offset -> pair indices to play: the first `pairs_per_offset` of each offset (all by
     default), as a checkpoint job selects them."""
@@ -172,11 +157,11 @@ def play_scored(client: Client, task: str, policy: Policy, *, name: str, modalit
         for _ in range(run["episodes"]):
             reset = client.reset(session)
             obs = reset["obs"]
-            info = {key: reset[key] for key in ("goal_obs", "budget", "t", "episode", "offset", "pair")}
-            step = {"done": False}
-            while not step["done"]:
+            info: dict[str, Any] = {key: reset[key] for key in ("goal_obs", "budget", "t", "episode", "offset", "pair")}
+            done = False
+            while not done:
                 step = client.step(session, policy(obs, info))
-                obs, info = step["obs"], {**info, "t": step["t"]}
+                obs, info, done = step["obs"], {**info, "t": step["t"]}, step["done"]
             if on_episode is not None:
                 on_episode({"offset": info["offset"], "pair": info["pair"], "steps": step["t"],
                             "success": step["success"], "final_errors": step["errors"]})

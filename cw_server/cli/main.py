@@ -4,8 +4,20 @@ from __future__ import annotations
 import sys
 
 from cw_client import __version__
-from cw_client.commands import Command, build_parser, run
-from cw_server.cli import collect, demo, evaluate, export_onnx, keys, leaderboard, pairs, render, rollout, serve, tasks
+from cw_client.cli_commands.dispatch import Command, build_parser, run
+from cw_server.cli import (
+    collect,
+    demo,
+    evaluate,
+    export_onnx,
+    keys,
+    leaderboard,
+    pairs,
+    prediction_error,
+    render,
+    serve,
+    tasks,
+)
 from cw_server.paths import MissingAssetError
 
 COMMANDS = {
@@ -19,8 +31,8 @@ COMMANDS = {
     "evaluate": Command("score a world-model checkpoint on held-out pairs", evaluate.add_arguments, evaluate.run),
     "export-onnx": Command("write a reference checkpoint as an ONNX checkpoint (contactworld-onnx/1)",
                            export_onnx.add_arguments, export_onnx.run),
-    "rollout-eval": Command("latent prediction error vs horizon with true, zero and random actions",
-                            rollout.add_arguments, rollout.run),
+    "prediction-error": Command("latent prediction error vs rollout horizon with true, zero and random actions",
+                                prediction_error.add_arguments, prediction_error.run, aliases=("rollout-eval",)),
     "collect": Command("record expert demonstrations into a resumable zarr dataset",
                        collect.add_arguments, collect.run),
     "leaderboard": Command("write the leaderboard's tables, plots, videos and HTML site from finished jobs",

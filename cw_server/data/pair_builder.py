@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from cw_server.data.demonstration import run_expert_episode
 from cw_server.data.pairs import (
     BUDGETS,
     DEV_SPLIT,
@@ -43,7 +44,6 @@ from cw_server.data.pairs import (
     TEST_SPLIT,
     TaskPairs,
 )
-from cw_server.data.rollout import run_expert_episode
 from cw_server.data.splits import Split, episode_seed
 from cw_server.env import ContactWorldEnv, make_env
 from cw_server.sim.state import SimState

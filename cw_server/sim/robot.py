@@ -10,11 +10,12 @@ from dataclasses import dataclass
 import numpy as np
 from pybullet_utils.bullet_client import BulletClient
 
-from cw_client.modalities import FINGERS
+from cw_client.modalities import FINGERS, LEFT, RIGHT
 from cw_server.paths import PANDA_URDF, require
+from cw_server.sim.frames import link_frame_pose
 
 ARM_JOINT_NAMES = tuple(f"panda_joint{i}" for i in range(1, 8))
-FINGER_JOINT_NAMES = {"left": "panda_finger_joint1", "right": "panda_finger_joint2"}
+FINGER_JOINT_NAMES = {LEFT: "panda_finger_joint1", RIGHT: "panda_finger_joint2"}
 EE_LINK_NAME = "panda_grasptarget"
 HAND_LINK_NAME = "panda_hand"
 
@@ -80,7 +81,7 @@ class Panda:
     def _couple_fingers(self, max_force: float) -> None:
         """Realise the URDF's <mimic> (ignored by PyBullet) as a gear constraint of at most
         `max_force` N (see `PhysicsConfig.finger_gear_force`)."""
-        left, right = (self.fingers[side].joint for side in ("left", "right"))
+        left, right = (self.fingers[side].joint for side in (LEFT, RIGHT))
         self.gear = self.client.createConstraint(
             self.body, left, self.body, right, jointType=self.client.JOINT_GEAR,
             jointAxis=[1, 0, 0], parentFramePosition=[0, 0, 0], childFramePosition=[0, 0, 0],
@@ -126,13 +127,12 @@ class Panda:
         return np.array([s[0] for s in self.client.getJointStates(self.body, self.finger_joints)])
 
     def ee_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        """End-effector (grasp target) position and xyzw quaternion in the world frame."""
-        state = self.client.getLinkState(self.body, self.ee_link, computeForwardKinematics=True)
-        return np.array(state[4]), np.array(state[5])
+        """End-effector (grasp target) link frame: position and xyzw quaternion in the world frame."""
+        return link_frame_pose(self.client, self.body, self.ee_link)
 
     def link_pose(self, link: int) -> tuple[np.ndarray, np.ndarray]:
-        state = self.client.getLinkState(self.body, link, computeForwardKinematics=True)
-        return np.array(state[4]), np.array(state[5])
+        """LINK's URDF link frame (`frames.link_frame_pose`)."""
+        return link_frame_pose(self.client, self.body, link)
 
     def solve_ik(self, position: np.ndarray, orientation: np.ndarray) -> np.ndarray:
         """Arm joint angles that put the end effector at the pose, iterated from the current
