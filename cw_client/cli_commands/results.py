@@ -21,7 +21,8 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
 
 def _run(args: argparse.Namespace, client: Client) -> int:
     rows = client.results()["results"]
-    boards = leaderboard.boards(rows, split=None if args.split == "all" else args.split, task=args.task)
+    split = None if args.split == "all" else args.split
+    boards = leaderboard.boards([dict(row) for row in rows], split=split, task=args.task)
     if args.json:
         print(json.dumps({"boards": boards}, indent=2))
     elif args.csv:

@@ -5,6 +5,7 @@ import argparse
 
 from cw_client.cli_commands.common import server_command
 from cw_client.client import Client
+from cw_client.replies import JobStatusReply, Progress
 
 
 def _arguments(parser: argparse.ArgumentParser) -> None:
@@ -20,7 +21,7 @@ def format_eta(seconds: float | None) -> str:
     return f"ETA {hours}h{minutes:02d}m" if hours else f"ETA {minutes}m{seconds:02d}s"
 
 
-def progress_text(progress: dict) -> str:
+def progress_text(progress: Progress) -> str:
     """'3/12 episodes, ETA 1m05s' (no ETA once done); the total is '?' while the server has
     not planned the job yet."""
     total = progress.get("total")
@@ -30,7 +31,7 @@ def progress_text(progress: dict) -> str:
     return text
 
 
-def format_status(status: dict) -> str:
+def format_status(status: JobStatusReply) -> str:
     lines = [f"{'job':<10} {status['job']}", f"{'name':<10} {status['name']}", f"{'task':<10} {status['task']}",
              f"{'state':<10} {status['state']}",
              f"{'progress':<10} {progress_text(status['progress'])}"]

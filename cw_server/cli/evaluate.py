@@ -24,7 +24,8 @@ def _ints(text: str) -> tuple[int, ...]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--checkpoint", type=Path, required=True, help="checkpoint folder or archive")
+    parser.add_argument("--checkpoint", type=Path, required=True,
+                        help="checkpoint folder or archive (the reference format or contactworld-onnx/1)")
     parser.add_argument("--task", required=True)
     parser.add_argument("--pairs-per-offset", type=int, default=None,
                         help="the first N pairs per offset (default: all)")
@@ -53,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
     from cw_server.eval.evaluation import evaluate_checkpoint  # torch: only when evaluating
     from cw_server.eval.progress import Progress
     from cw_server.model.checkpoint import CheckpointError, checkpoint_sha256
+    from cw_server.model.onnx.runtime import OnnxRunError
 
     def progress(p: Progress) -> None:
         last = p.last or {}
@@ -66,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
                               rollout_precision=args.rollout_precision)
         out = args.out or default_out(checkpoint_sha256(args.checkpoint), spec)
         summary = evaluate_checkpoint(args.checkpoint, spec, out, on_progress=progress)
-    except (CheckpointError, KeyError, ValueError, OSError) as error:
+    except (CheckpointError, OnnxRunError, KeyError, ValueError, OSError) as error:
         print(f"cw-server evaluate: {error}", file=sys.stderr)
         return 2
     assert summary is not None  # None only when a should_stop callback asked to stop; none is passed

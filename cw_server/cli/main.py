@@ -4,8 +4,21 @@ from __future__ import annotations
 import sys
 
 from cw_client import __version__
-from cw_client.commands import Command, build_parser, run
-from cw_server.cli import batch, collect, demo, evaluate, keys, pairs, render, rollout, serve, tasks
+from cw_client.cli_commands.dispatch import Command, build_parser, run
+from cw_server.cli import (
+    batch,
+    collect,
+    demo,
+    evaluate,
+    export_onnx,
+    keys,
+    leaderboard,
+    pairs,
+    prediction_error,
+    render,
+    serve,
+    tasks,
+)
 from cw_server.paths import MissingAssetError
 
 COMMANDS = {
@@ -19,10 +32,16 @@ COMMANDS = {
     "evaluate": Command("score a world-model checkpoint on held-out pairs", evaluate.add_arguments, evaluate.run),
     "batch": Command("score many checkpoints and baselines into the results store (resumable)",
                      batch.add_arguments, batch.run),
-    "rollout-eval": Command("latent prediction error vs horizon with true, zero and random actions",
-                            rollout.add_arguments, rollout.run),
+    "export-onnx": Command("write a reference checkpoint as an ONNX checkpoint (contactworld-onnx/1)",
+                           export_onnx.add_arguments, export_onnx.run),
+    "prediction-error": Command("latent prediction error vs rollout horizon with true, zero and random actions",
+                                prediction_error.add_arguments, prediction_error.run, aliases=("rollout-eval",)),
     "collect": Command("record expert demonstrations into a resumable zarr dataset",
                        collect.add_arguments, collect.run),
+    "leaderboard": Command("write the leaderboard's tables, plots, videos and HTML site from finished jobs",
+                           leaderboard.add_arguments, leaderboard.run),
+    "video": Command("re-render one episode of a finished job as a video", leaderboard.add_video_arguments,
+                     leaderboard.run_video),
 }
 
 

@@ -1,22 +1,29 @@
 """Score a world-model checkpoint on held-out pairs by planning with it: the benchmark's job.
 
-The checkpoint is loaded in the safe format (no submitted code runs), environments are
+The checkpoint is loaded in the safe format (no submitted code runs; the reference format or
+an ONNX checkpoint of any architecture, cw_server.model.kinds), environments are
 made with exactly the modalities the model consumes, and the selected pairs are played
 closed-loop with the CEM planner, once per planner seed. The result is the standard
 metrics summary (cw_client.metrics) plus provenance, so a checkpoint job and an
 action-stream run are scored by the same code.
 
+Where the episodes are played is the backend's business (cw_server.eval.backends: in
+this process by default, or on a Ray cluster); chunks come back as they finish, in any
+order, and the summary lists the records in the spec's order whatever the backend.
+
 Crash safety: with an output folder, every finished chunk of episodes is appended to
 `episodes.jsonl` (flushed and fsynced) and a re-run with the same spec skips them, so a
-killed evaluation loses at most the chunk in flight. Chunks are the lockstep batches of
+killed evaluation loses at most the chunks in flight. Chunks are the lockstep batches of
 `envs` consecutive pairs, so a resumed run plans exactly the batches an uninterrupted one
-does and ends with identical records. Progress is reported per episode, with an ETA; a
-chunk's last episode is reported after the chunk is saved, so a progress count that
-reaches a chunk's end never promises an episode a kill could still lose.
+does and ends with identical records. Rows are kept one per episode key (offset, pair,
+seed), so a chunk stored twice counts once, and a line torn by a kill is cut off before
+the file is appended to again. Progress is reported per episode where the backend can tell
+(in-process), with an ETA; a chunk's last episode is reported after the chunk is saved, so
+a progress count that reaches a chunk's end never promises an episode a kill could lose.
 
 The summary's `submission` names the checkpoint by its archive sha256 and by its content
 hash (cw_server.model.identity) with its modalities, latent size and parameter count;
-`benchmark` names the split (`dev`: the shipped pairs) and the benchmark version.
+`benchmark` names the split and the benchmark version.
 """
 from __future__ import annotations
 
@@ -28,44 +35,30 @@ from pathlib import Path
 
 from cw_client.jsonfile import write_json
 from cw_client.metrics import summarise_episodes
-from cw_server.data.pairs import read_manifest
-from cw_server.eval.players import CheckpointPlayer
+from cw_server.eval.backends.base import Backend, EpisodeKey, Work, episode_key
+from cw_server.eval.backends.local import LocalBackend
 from cw_server.eval.progress import EtaClock, Progress
 from cw_server.eval.spec import EvaluationSpec
-from cw_server.eval.store import DEV_SPLIT
-from cw_server.model.checkpoint import load_checkpoint
+from cw_server.eval.summary import (
+    EPISODES_FILE,
+    SUMMARY_FILE,
+    append_rows,
+    benchmark_block,
+    cut_torn_tail,
+    provenance,
+    read_episodes,
+)
 from cw_server.model.identity import summarise as summarise_model
+from cw_server.model.kinds import load_world_model
+from cw_server.model.onnx.format import FORMAT as ONNX_FORMAT
 from cw_server.planning.cem import CEMConfig
-from cw_server.provenance import now, software_versions
+from cw_server.provenance import now, package_version
 
-EPISODES_FILE = "episodes.jsonl"
-SUMMARY_FILE = "metrics_summary.json"
 SPEC_FILE = "spec.json"
 
 
-def _read_episodes(path: Path) -> list[dict]:
-    """Rows of a possibly torn episodes file: a partial last line (killed mid-write) is dropped."""
-    if not path.exists():
-        return []
-    rows = []
-    for line in path.read_text().splitlines():
-        try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:
-            break
-    return rows
-
-
-def _append_rows(path: Path, rows: list[dict]) -> None:
-    with open(path, "a") as f:
-        for row in rows:
-            f.write(json.dumps(row) + "\n")
-        f.flush()
-        os.fsync(f.fileno())
-
-
-def _prepare_folder(out_dir: Path, spec: EvaluationSpec, sha256: str) -> dict[int, list[dict]]:
-    """Completed units of an earlier run of the same spec and checkpoint (or none)."""
+def _prepare_folder(out_dir: Path, spec: EvaluationSpec, sha256: str, job: str) -> dict[EpisodeKey, dict]:
+    """Episodes an earlier run of the same spec and checkpoint stored (or none), by key."""
     out_dir.mkdir(parents=True, exist_ok=True)
     spec_path = out_dir / SPEC_FILE
     identity = {"spec": spec.to_dict(), "checkpoint_sha256": sha256}
@@ -74,60 +67,70 @@ def _prepare_folder(out_dir: Path, spec: EvaluationSpec, sha256: str) -> dict[in
             raise ValueError(f"{out_dir} holds an evaluation of another spec or checkpoint; use a new folder")
     else:
         write_json(spec_path, identity)
-    units: dict[int, list[dict]] = {}
-    for row in _read_episodes(out_dir / EPISODES_FILE):
-        units.setdefault(int(row["unit"]), []).append(row["record"])
-    return units
+    cut_torn_tail(out_dir / EPISODES_FILE)
+    return {episode_key(job, row["record"]): row["record"] for row in read_episodes(out_dir / EPISODES_FILE)}
 
 
 def evaluate_checkpoint(checkpoint: str | os.PathLike, spec: EvaluationSpec, out_dir: Path | None = None, *,
+                        backend: Backend | None = None, job: str | None = None,
                         on_progress: Callable[[Progress], None] | None = None,
                         should_stop: Callable[[], bool] | None = None) -> dict | None:
-    """The metrics summary of `checkpoint` on `spec`; written to out_dir/metrics_summary.json
-    when given. `on_progress` hears of every finished episode. Returns None when
-    `should_stop()` turned true between chunks (cancelled)."""
-    loaded = load_checkpoint(checkpoint)
+    """The metrics summary of `checkpoint` on `spec`, its chunks played by `backend` (default:
+    in this process); written to out_dir/metrics_summary.json when given; `on_progress`
+    hears of every finished episode. `job` names the work in episode keys (default: the
+    checkpoint's digest). Returns None when `should_stop()` turned true between chunks
+    (cancelled); raises ChunkFailed when a
+    chunk could not be played within the backend's retries."""
+    loaded = load_world_model(checkpoint, threads=spec.threads)  # validated once, wherever episodes play
     if loaded.task is not None and loaded.task != spec.task:
         raise ValueError(f"the checkpoint was trained for task {loaded.task!r}, not {spec.task!r}")
+    job = job or loaded.sha256[:12]
+    backend = backend or LocalBackend()
     started = now()
     clock = time.perf_counter()
     chunks = spec.chunks()
-    units = _prepare_folder(out_dir, spec, loaded.sha256) if out_dir is not None else {}
-    finished = {u: rows for u, rows in units.items() if len(rows) == len(chunks[u][1])}
-    eta = EtaClock(sum(len(rows) for rows in finished.values()), sum(len(pairs) for _, pairs in chunks))
+    total = sum(len(pairs) for _, pairs in chunks)
+    wire = spec.wire_indices()
+    keys = [[(job, p.offset, wire[p.index], seed) for p in pairs] for seed, pairs in chunks]
+    stored = _prepare_folder(out_dir, spec, loaded.sha256, job) if out_dir is not None else {}
+    episodes = {key: stored[key] for unit in keys if all(k in stored for k in unit) for key in unit}
+    todo = [u for u, unit in enumerate(keys) if not all(k in episodes for k in unit)]
+    if should_stop is not None and todo and should_stop():
+        return None
+    eta = EtaClock(len(episodes), total)
+    sizes = iter([len(keys[u]) for u in todo])  # in-process backends play `todo` in order
+    flight = {"size": next(sizes, 0), "reported": 0}
 
-    def report(record: dict) -> None:
-        progress = eta.advance(1, record)
-        if on_progress is not None:
-            on_progress(progress)
+    def early(record: dict) -> None:  # an episode of the chunk in flight ended (not saved yet)
+        if flight["reported"] + 1 < flight["size"] and on_progress is not None:
+            flight["reported"] += 1
+            on_progress(eta.advance(1, record))
 
-    player = CheckpointPlayer(loaded, spec)
+    results = backend.play(Work(job=job, spec=spec, loaded=loaded, source=Path(checkpoint)), todo, on_record=early)
     try:
-        for unit, (seed, pairs) in enumerate(chunks):
-            if unit in finished:
-                continue
-            if should_stop is not None and should_stop():
+        for result in results:
+            fresh = {episode_key(job, r): r for r in result.records if episode_key(job, r) not in episodes}
+            if out_dir is not None and fresh:
+                append_rows(out_dir / EPISODES_FILE, [{"unit": result.unit, "record": r} for r in fresh.values()])
+            episodes.update(fresh)
+            eta.advance(len(episodes) - eta.done)
+            flight.update(size=next(sizes, 0), reported=0)
+            if on_progress is not None:
+                on_progress(eta.progress(result.records[-1]))
+            if should_stop is not None and len(episodes) < total and should_stop():
                 return None
-            ended: list[dict] = []  # the chunk's last episode is reported once the chunk is on disk
-
-            def early(record: dict, ended: list[dict] = ended, size: int = len(pairs)) -> None:
-                ended.append(record)
-                if len(ended) < size:
-                    report(record)
-
-            records = player.play(seed, pairs, on_record=early)
-            finished[unit] = records
-            if out_dir is not None:
-                _append_rows(out_dir / EPISODES_FILE, [{"unit": unit, "record": r} for r in records])
-            report(ended[-1])
     finally:
-        player.close()
-    records = [r for unit in range(len(chunks)) for r in finished[unit]]
+        results.close()  # stops the backend's work in flight
+    records = [episodes[key] for unit in keys for key in unit]
     model = summarise_model(loaded)
     summary = summarise(records, spec, submission={"kind": "checkpoint", "name": spec.name or loaded.sha256[:12],
                                                    **model.to_dict()},
                         planner=planner_settings(spec), started=started, seconds=time.perf_counter() - clock,
                         checkpoint_sha256=loaded.sha256)
+    summary["provenance"]["backend"] = backend.describe()
+    summary["provenance"]["checkpoint_format"] = loaded.metadata["format"]
+    if loaded.metadata["format"] == ONNX_FORMAT:  # the runtime that executed the submitted graphs
+        summary["provenance"]["onnxruntime"] = package_version("onnxruntime")
     if out_dir is not None:
         write_json(out_dir / SUMMARY_FILE, summary)
     return summary
@@ -142,27 +145,15 @@ def planner_settings(spec: EvaluationSpec) -> dict:
 def summarise(records: list[dict], spec: EvaluationSpec, *, submission: dict, planner: dict, started: str,
               seconds: float, checkpoint_sha256: str | None = None) -> dict:
     """The metrics summary of `records` played on `spec` (cw_client.metrics, the code every
-    kind of submission is scored with) with what was played, how, and provenance."""
+    kind of submission is scored with) with what was played, on which split, how, and provenance."""
     wire = spec.wire_indices()
     selected = spec.pairs()
     summary = summarise_episodes(
         records, submission=submission,
         benchmark=benchmark_block(spec.task, spec.offsets, spec.pairs_per_offset,
-                                  {o: [wire[p.index] for p in selected if p.offset == o] for o in spec.offsets}))
+                                  {o: [wire[p.index] for p in selected if p.offset == o] for o in spec.offsets},
+                                  spec.directory))
     summary["planner"] = planner
-    summary["provenance"] = provenance(started, seconds, checkpoint_sha256=checkpoint_sha256, threads=spec.threads)
+    summary["provenance"] = provenance(started, seconds, checkpoint_sha256=checkpoint_sha256, threads=spec.threads,
+                                       directory=spec.directory)
     return summary
-
-
-def benchmark_block(task: str, offsets, pairs_per_offset: int | None, pairs: dict[int, list[int]]) -> dict:
-    """The `benchmark` part of a summary: what exactly was played."""
-    return {"version": read_manifest()["benchmark_version"], "split": DEV_SPLIT, "task": task,
-            "offsets": [int(o) for o in offsets],
-            "pairs_per_offset": pairs_per_offset, "pairs": {str(o): [int(i) for i in v] for o, v in pairs.items()}}
-
-
-def provenance(started: str, seconds: float, *, threads: int, checkpoint_sha256: str | None = None) -> dict:
-    """Where a summary came from: benchmark and code versions, packages, times."""
-    return {"benchmark_version": read_manifest()["benchmark_version"], "checkpoint_sha256": checkpoint_sha256,
-            **software_versions("numpy", "pybullet", "torch"), "started": started, "finished": now(),
-            "seconds": float(seconds), "threads": int(threads)}

@@ -2,7 +2,8 @@
 
 A player turns one unit of an evaluation (a planner seed and a lockstep batch of pairs,
 `EvaluationSpec.chunks`) into the protocol's episode records. `evaluate_checkpoint` (one
-checkpoint job) and batch scoring (many submissions) both play through these, so a job
+checkpoint job, through its backend: cw_server.eval.backends) and batch scoring (many
+submissions) both play through these, so a job
 and a batch entry of the same checkpoint and spec get the same records.
 
 `on_record` is called as each episode ends (with its wire record), for progress per
@@ -20,12 +21,12 @@ from cw_server.data.pairs import Pair, load_pairs
 from cw_server.env import make_env
 from cw_server.eval.baselines import BASELINES
 from cw_server.eval.records import wire_record
+from cw_server.eval.runner import run_pairs_parallel
 from cw_server.eval.spec import EvaluationSpec
 from cw_server.eval.stream import StreamEpisode
-from cw_server.model.checkpoint import LoadedCheckpoint, load_checkpoint
 from cw_server.model.identity import content_hash
+from cw_server.model.kinds import load_world_model
 from cw_server.planning.cem import CEMConfig, CEMPlanner, PlanningModel
-from cw_server.planning.runner import run_pairs_parallel
 from cw_server.sim.state import SimState
 
 OnRecord = Callable[[dict], None]
@@ -40,7 +41,8 @@ class Player(Protocol):
 class CheckpointPlayer:
     """CEM planning with a loaded checkpoint in `spec.envs` lockstep environments."""
 
-    def __init__(self, loaded: LoadedCheckpoint, spec: EvaluationSpec) -> None:
+    def __init__(self, loaded, spec: EvaluationSpec) -> None:
+        """`loaded`: what cw_server.model.kinds.load_world_model returns (either kind)."""
         self.loaded, self.spec = loaded, spec
         self.wire = spec.wire_indices()
         count = min(spec.envs, len(spec.pairs()))
@@ -110,7 +112,7 @@ def make_player(kind: str, source: str, spec: EvaluationSpec, *, expected_conten
         return BaselinePlayer(source, spec.task)
     if kind != "checkpoint":
         raise ValueError(f"no player for submissions of kind {kind!r}")
-    loaded = load_checkpoint(source)
+    loaded = load_world_model(source, threads=spec.threads)
     if expected_content_hash is not None and content_hash(loaded) != expected_content_hash:
         raise ValueError(f"checkpoint {source} changed: its content hash is not the planned {expected_content_hash}")
     return CheckpointPlayer(loaded, spec)

@@ -18,7 +18,8 @@ from dataclasses import dataclass
 
 import torch
 
-from cw_server.model.checkpoint import LoadedCheckpoint, load_checkpoint
+from cw_server.model.kinds import load_world_model
+from cw_server.model.onnx.format import FORMAT as ONNX_FORMAT
 
 IDENTITY_FORMAT = "contactworld-content/1"  # part of the hash: a new scheme never collides with this one
 
@@ -32,16 +33,24 @@ class ModelSummary:
     task: str | None
     modalities: tuple[str, ...]
     latent_dim: int
-    parameters: int
+    parameters: int | None
 
     def to_dict(self) -> dict:
         return {"content_hash": self.content_hash, "checkpoint_sha256": self.archive_sha256, "task": self.task,
                 "modalities": list(self.modalities), "latent_dim": self.latent_dim, "parameters": self.parameters}
 
 
-def content_hash(loaded: LoadedCheckpoint) -> str:
-    """sha256 over the task, the model config and every tensor of the loaded state dict."""
+def content_hash(loaded) -> str:
+    """sha256 over the task, the model config and every tensor of the loaded state dict; for
+    an ONNX checkpoint (cw_server.model.kinds) over its config.json without provenance and
+    metrics, and every graph's bytes."""
     digest = hashlib.sha256(IDENTITY_FORMAT.encode() + b"\0")
+    if loaded.metadata.get("format") == ONNX_FORMAT:
+        config = {k: v for k, v in loaded.metadata.items() if k not in ("provenance", "metrics")}
+        digest.update(json.dumps(config, sort_keys=True, separators=(",", ":")).encode() + b"\0")
+        for name, graph in sorted(loaded.graph_sha256.items()):
+            digest.update(f"{name}|{graph}|".encode())
+        return digest.hexdigest()
     header = {"task": loaded.task, "model": loaded.config.to_dict()}
     digest.update(json.dumps(header, sort_keys=True, separators=(",", ":")).encode() + b"\0")
     for name, tensor in sorted(loaded.model.state_dict().items()):
@@ -51,8 +60,13 @@ def content_hash(loaded: LoadedCheckpoint) -> str:
     return digest.hexdigest()
 
 
-def summarise(loaded: LoadedCheckpoint) -> ModelSummary:
-    """The checkpoint's identity and the config facts a results table prints."""
+def summarise(loaded) -> ModelSummary:
+    """The checkpoint's identity and the config facts a results table prints (either kind;
+    an ONNX model's parameter count is not read from its graphs: None)."""
+    if loaded.metadata.get("format") == ONNX_FORMAT:
+        return ModelSummary(content_hash=content_hash(loaded), archive_sha256=loaded.sha256, task=loaded.task,
+                            modalities=tuple(loaded.config.modalities), latent_dim=int(loaded.config.latent_size),
+                            parameters=None)
     return ModelSummary(content_hash=content_hash(loaded), archive_sha256=loaded.sha256, task=loaded.task,
                         modalities=tuple(loaded.config.modalities), latent_dim=int(loaded.config.latent_dim),
                         parameters=int(sum(p.numel() for p in loaded.model.parameters())))
@@ -60,4 +74,4 @@ def summarise(loaded: LoadedCheckpoint) -> ModelSummary:
 
 def identify(path: str | os.PathLike) -> ModelSummary:
     """Load (with every safety check of the loader) and summarise the checkpoint at `path`."""
-    return summarise(load_checkpoint(path))
+    return summarise(load_world_model(path))

@@ -1,18 +1,18 @@
 """What the server can tell without simulating: tasks, specs and the benchmark's shape.
 
 Built once at start-up from the task registry and the pairs manifest; the answers to
-`list_tasks`, `task_spec` and `benchmark_info` never contain initial or goal states.
+`list_tasks`, `task_spec` and `benchmark_info` never contain initial or goal states (nor,
+for a private test split, anything but its version, split name and pair counts).
 """
 from __future__ import annotations
 
 from functools import cached_property
-
-import numpy as np
+from pathlib import Path
 
 from cw_client.errors import InvalidArgument, NotFound
 from cw_client.modalities import ALL_MODALITIES, MODALITY_SPECS, validate_modalities
 from cw_server.data.difficulty import task_hard_pairs
-from cw_server.data.pairs import BUDGETS, OFFSETS, read_manifest
+from cw_server.data.pairs import BENCHMARK_DIR, BUDGETS, MANIFEST_PATH, OFFSETS, read_manifest, split_of
 from cw_server.service.limits import brief
 from cw_server.tasks.registry import TASKS, make_task
 
@@ -20,14 +20,9 @@ DEFAULT_MODALITIES = ("pointcloud", "tactile_force_field_right")
 
 
 def observation_spec(modalities: tuple[str, ...]) -> dict:
-    """{key: {shape, dtype, low, high}}: images are 0..255, metres and newtons unbounded (nil)."""
-    spec = {}
-    for key in modalities:
-        m = MODALITY_SPECS[key]
-        bounded = m.dtype == np.uint8
-        spec[key] = {"shape": list(m.shape), "dtype": np.dtype(m.dtype).str,
-                     "low": 0 if bounded else None, "high": 255 if bounded else None}
-    return spec
+    """{key: {shape, dtype, low, high}} (`ModalitySpec.describe`): images are 0..255, metres
+    and newtons unbounded (nil)."""
+    return {key: MODALITY_SPECS[key].describe() for key in modalities}
 
 
 def check_modalities(value) -> tuple[str, ...]:
@@ -42,11 +37,18 @@ def check_modalities(value) -> tuple[str, ...]:
 
 
 class Catalogue:
-    """Task and benchmark facts, validated lookups with typed errors."""
+    """Task and benchmark facts of the pairs in `directory`, validated lookups with typed errors."""
+
+    def __init__(self, directory: Path = BENCHMARK_DIR) -> None:
+        self.directory = Path(directory)
 
     @cached_property
     def manifest(self) -> dict:
-        return read_manifest()
+        return read_manifest(self.directory / MANIFEST_PATH.name)
+
+    @property
+    def split(self) -> str:
+        return split_of(self.manifest)
 
     @cached_property
     def specs(self) -> dict:
@@ -63,7 +65,19 @@ class Catalogue:
             raise NotFound(f"no task {brief(value)}; known: {sorted(self.specs)}")
         return value
 
+    def scored_task(self, value) -> str:
+        """`task` checked, and checked to have pairs in this benchmark (a test split may hold
+        only some tasks)."""
+        task = self.task(value)
+        if task not in self.manifest["tasks"]:
+            raise NotFound(f"the {self.split} split ({self.benchmark_version}) has no pairs for task {task!r}; "
+                           f"it has {sorted(self.manifest['tasks'])}")
+        return task
+
     def offsets(self, task: str) -> list[dict]:
+        """Offsets with budgets and pair counts; none for a task the benchmark has no pairs for."""
+        if task not in self.manifest["tasks"]:
+            return []
         counts = self.manifest["tasks"][task]["pairs_per_offset"]
         return [{"offset": o, "budget": BUDGETS[o], "pairs": int(counts[str(o)])} for o in OFFSETS]
 
@@ -71,7 +85,7 @@ class Catalogue:
         """(offset, pair index) checked against the benchmark's counts."""
         if not isinstance(offset, int) or isinstance(offset, bool) or offset not in OFFSETS:
             raise InvalidArgument(f"offset must be one of {list(OFFSETS)}; got {brief(offset)}")
-        count = int(self.manifest["tasks"][task]["pairs_per_offset"][str(offset)])
+        count = int(self.manifest["tasks"][self.scored_task(task)]["pairs_per_offset"][str(offset)])
         if not isinstance(pair, int) or isinstance(pair, bool) or not 0 <= pair < count:
             raise InvalidArgument(f"pair must be an int in [0, {count}); got {brief(pair)}")
         return offset, pair
@@ -89,11 +103,11 @@ class Catalogue:
         task = self.task(body.get("task"))
         modalities = ALL_MODALITIES if body.get("modalities") is None else check_modalities(body["modalities"])
         workspace = self.specs[task].workspace
-        hard = task_hard_pairs(task)
+        hard = task_hard_pairs(task, self.directory)
         return {"task": task, "action": self.action_spec(task), "observation": observation_spec(tuple(modalities)),
                 "workspace": {"low": list(workspace.low), "high": list(workspace.high)},
                 "offsets": [{**entry, "hard_pairs": hard[str(entry["offset"])]} for entry in self.offsets(task)]}
 
     def benchmark_info(self) -> dict:
-        return {"version": self.benchmark_version, "offsets": list(OFFSETS),
-                "tasks": {task: self.offsets(task) for task in self.specs}}
+        return {"version": self.benchmark_version, "split": self.split, "offsets": list(OFFSETS),
+                "tasks": {task: self.offsets(task) for task in self.specs if task in self.manifest["tasks"]}}

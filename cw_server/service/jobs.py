@@ -1,6 +1,9 @@
 """Checkpoint evaluation jobs: a durable queue on disk and one evaluation process per job.
 
-Each job is a folder state_dir/jobs/<id>/ holding job.json (its state, rewritten
+A job is a checkpoint evaluation or a server-recorded action-stream run (kind "stream",
+played by a session, see cw_server/eval/stream.py); both finish through `_finish`, from the
+same folder layout, so `results` lists them side by side. Each job is a folder
+state_dir/jobs/<id>/ holding job.json (its state, rewritten
 atomically on every transition), checkpoint.tar, and what the evaluation writes there:
 spec.json, episodes.jsonl (appended per chunk), progress.json (per episode, with an ETA)
 and metrics_summary.json. A finished job's submission, episodes and summary are recorded in
@@ -10,8 +13,11 @@ Jobs run in their own process (`python -m cw_server.service.job_worker FOLDER`),
 crash or a cancel kills nothing else. Killing the server loses no finished result: on
 start, queued and running jobs are queued again and resume from their episodes file.
 A job process that dies while the server runs is started again the same way, at most
-`retries` times, before the job fails. Nothing here waits for a process: cancel sends
-SIGTERM and `tick` reaps (and after a grace period kills) it later.
+`retries` times, before the job fails. Where its chunks are played is the job process's
+backend (`--backend ray`: on a Ray cluster, which retries a lost chunk itself; a process
+exiting with EXIT_CHUNK_FAILED spent those retries, and its job fails at once). Nothing
+here waits for a process: cancel sends SIGTERM and `tick` reaps (and after a grace period
+kills) it later.
 """
 from __future__ import annotations
 
@@ -39,8 +45,10 @@ from cw_server.service.limits import JobLimits, brief, is_int
 PR_SET_PDEATHSIG = 1
 QUEUED, RUNNING, DONE, FAILED, CANCELLED = "queued", "running", "done", "failed", "cancelled"
 FINAL = (DONE, FAILED, CANCELLED)
+CHECKPOINT, STREAM = "checkpoint", "stream"  # a planned checkpoint job; a server-recorded action-stream run
 LOG_TAIL_LINES = 20
 KILL_AFTER_S = 10.0  # a terminated job process still alive after this is killed
+EXIT_CHUNK_FAILED = 3  # job_worker: a chunk failed on every retry of the backend
 
 
 @dataclass
@@ -49,7 +57,7 @@ class Job:
     name: str
     task: str
     spec: dict
-    checkpoint_sha256: str
+    checkpoint_sha256: str | None  # None for a stream run
     total: int = 0  # episodes the job plays (pairs x seeds)
     state: str = QUEUED
     submitted: str = field(default_factory=now)
@@ -59,6 +67,10 @@ class Job:
     owner: str | None = None  # the user who submitted it (None without authentication)
     published: bool = False  # listed by `results` for everyone, not only its owner
     restarts: int = 0  # automatic restarts after its process died
+    kind: str = CHECKPOINT  # CHECKPOINT: an evaluation process plans; STREAM: a session's client acted
+    split: str = "dev"  # the benchmark split it was scored on
+    benchmark_version: str | None = None
+    modalities: list[str] | None = None  # what a stream run's policy observed (a checkpoint's are in its config)
 
 
 def die_with_parent() -> None:
@@ -73,9 +85,10 @@ def die_with_parent() -> None:
         pass
 
 
-def spec_from_body(body: dict, task: str, threads: int, limits: JobLimits) -> EvaluationSpec:
-    """The evaluation a `submit` body asks for, within `limits`; InvalidArgument for anything
-    malformed or too large."""
+def spec_from_body(body: dict, task: str, threads: int, limits: JobLimits, *,
+                   benchmark: str | None = None) -> EvaluationSpec:
+    """The evaluation a `submit` (or `run_begin`) body asks for, on the pairs in `benchmark`,
+    within `limits`; InvalidArgument for anything malformed or too large."""
     def ints(key: str):
         value = body.get(key)
         if value is None:
@@ -96,7 +109,7 @@ def spec_from_body(body: dict, task: str, threads: int, limits: JobLimits) -> Ev
     if not isinstance(precision, str):
         raise InvalidArgument("rollout_precision must be a string")
     arguments: dict[str, Any] = {"task": task, "pairs_per_offset": pairs, "threads": threads,
-                                 "rollout_precision": precision, "name": name}
+                                 "rollout_precision": precision, "name": name, "benchmark": benchmark}
     for key in ("offsets", "seeds"):
         if ints(key) is not None:
             arguments[key] = ints(key)
@@ -116,15 +129,19 @@ JOB_FIELDS = {f.name for f in fields(Job)}
 
 
 def store_entry(job: Job, summary: dict) -> tuple[JobRecord, Submission]:
-    """How a finished checkpoint job is described in the results store."""
+    """How a finished job (a checkpoint evaluation or a stream run) is described in the
+    results store; the slice is judged against the split the job was scored on."""
     benchmark, model = summary["benchmark"], summary["submission"]
+    directory = job.spec.get("benchmark")
+    full = full_slice(job.task, benchmark["pairs"], *([Path(directory)] if directory else []))
     record = JobRecord(id=job.id, task=job.task, benchmark_version=benchmark["version"],
                        offsets=tuple(benchmark["offsets"]), pairs=benchmark["pairs"], seeds=tuple(summary["seeds"]),
-                       full=full_slice(job.task, benchmark["pairs"]), pairs_per_offset=benchmark["pairs_per_offset"],
+                       full=full, pairs_per_offset=benchmark["pairs_per_offset"],
                        split=benchmark.get("split", DEV_SPLIT), planner=summary.get("planner", {}),
                        published=job.published)
-    submission = Submission(kind="checkpoint", name=job.name, owner=job.owner, content_hash=model.get("content_hash"),
-                            archive_sha256=job.checkpoint_sha256, modalities=tuple(model.get("modalities", ())),
+    modalities = model.get("modalities") or job.modalities or ()
+    submission = Submission(kind=job.kind, name=job.name, owner=job.owner, content_hash=model.get("content_hash"),
+                            archive_sha256=job.checkpoint_sha256, modalities=tuple(modalities),
                             latent_dim=model.get("latent_dim"), parameters=model.get("parameters"))
     return record, submission
 
@@ -133,11 +150,13 @@ class JobQueue:
     """Durable job records plus at most `parallel` running evaluation processes; finished
     jobs land in `store`."""
 
-    def __init__(self, directory: Path, store: ResultStore, *, parallel: int = 1, retries: int = 2) -> None:
+    def __init__(self, directory: Path, store: ResultStore, *, parallel: int = 1, retries: int = 2,
+                 backend: str = "local", ray_address: str | None = None) -> None:
         self.directory = directory
         self.directory.mkdir(parents=True, exist_ok=True)
         self.store = store
         self.parallel, self.retries = parallel, retries
+        self.backend_args = ["--backend", backend] + (["--ray-address", ray_address] if ray_address else [])
         self.jobs: dict[str, Job] = {}
         self.running: dict[str, subprocess.Popen] = {}
         self.stopping: list[tuple[subprocess.Popen, float]] = []  # cancelled processes, SIGTERM time
@@ -147,12 +166,17 @@ class JobQueue:
                 job = Job(**{k: v for k, v in data.items() if k in JOB_FIELDS})  # older records: fewer fields
             except (ValueError, TypeError, AttributeError):
                 continue  # a folder left by a crash before its first record: nothing was promised
-            if job.state == RUNNING:
+            self.jobs[job.id] = job
+            if job.state == RUNNING and job.kind == STREAM:  # its session died with the server
+                if (self.folder(job.id) / "metrics_summary.json").exists():
+                    self._finish(job, DONE, None)
+                else:
+                    self._finish(job, CANCELLED, "the server stopped during the run; the episodes played are kept")
+            elif job.state == RUNNING:
                 job.state = QUEUED  # interrupted by a server stop: resume from its episodes file
                 self._save(job)
             if job.state == DONE and not self.store.has_summary(job.id):
                 self._record(job)  # a state dir from before the store
-            self.jobs[job.id] = job
 
     def folder(self, job_id: str) -> Path:
         return self.directory / job_id
@@ -163,6 +187,23 @@ class JobQueue:
     def add(self, job: Job) -> None:
         self._save(job)
         self.jobs[job.id] = job
+
+    def begin_run(self, job: Job) -> None:
+        """Record a stream run that a session plays now (no evaluation process)."""
+        job.state, job.started = RUNNING, now()
+        self.add(job)
+
+    def finish_run(self, job_id: str) -> None:
+        """A stream run's session wrote its summary: the job is done (unless cancelled meanwhile)."""
+        job = self.jobs[job_id]
+        if job.state not in FINAL:
+            self._finish(job, DONE, None)
+
+    def abandon_run(self, job_id: str, message: str) -> None:
+        """A stream run whose session ended before its last episode: cancelled, never ranked."""
+        job = self.jobs[job_id]
+        if job.state not in FINAL:
+            self._finish(job, CANCELLED, message)
 
     def _save(self, job: Job) -> None:
         write_json(self.folder(job.id) / "job.json", asdict(job))
@@ -197,7 +238,7 @@ class JobQueue:
         if not path.exists():
             return []
         lines = path.read_text(errors="replace").splitlines()
-        return [line for line in lines if line.strip() and not line.startswith("argv[0]")][-LOG_TAIL_LINES:]
+        return [line for line in lines if line.strip()][-LOG_TAIL_LINES:]
 
     def result(self, job_id: str, caller: Caller) -> dict:
         job = self.get(job_id, caller)
@@ -237,6 +278,8 @@ class JobQueue:
 
     def _record(self, job: Job) -> None:
         summary = json.loads((self.folder(job.id) / "metrics_summary.json").read_text())
+        job.split = summary["benchmark"].get("split", job.split)
+        job.benchmark_version = summary["benchmark"]["version"]
         record, submission = store_entry(job, summary)
         self.store.record_result(record, submission, summary, created=job.submitted, finished=job.finished or now())
 
@@ -262,18 +305,19 @@ class JobQueue:
                 continue
             tail = self.log_tail(job_id)
             reason = f"evaluation exited with status {code}: {tail[-1] if tail else 'no log'}"
-            if job.restarts < self.retries:  # resume from the episodes already on disk
+            if job.restarts < self.retries and code != EXIT_CHUNK_FAILED:  # resume from the episodes on disk
                 job.state, job.restarts, job.message = QUEUED, job.restarts + 1, f"restarted after: {reason}"
                 self._save(job)
             else:
                 self._finish(job, FAILED, reason)
         self._reap_stopping()
-        queued = sorted((j for j in self.jobs.values() if j.state == QUEUED), key=lambda j: (j.submitted, j.id))
+        queued = sorted((j for j in self.jobs.values() if j.state == QUEUED and j.kind == CHECKPOINT),
+                        key=lambda j: (j.submitted, j.id))
         for job in queued[: max(0, self.parallel - len(self.running) - len(self.stopping))]:
             folder = self.folder(job.id)
             with open(folder / "log.txt", "ab") as log:
                 self.running[job.id] = subprocess.Popen(
-                    [sys.executable, "-m", "cw_server.service.job_worker", str(folder)],
+                    [sys.executable, "-m", "cw_server.service.job_worker", str(folder), *self.backend_args],
                     stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, preexec_fn=die_with_parent)
             job.state, job.started = RUNNING, job.started or now()
             self._save(job)

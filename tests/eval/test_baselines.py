@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 
 from cw_server import make_env
-from cw_server.data.pairs import load_pairs, play_pair
+from cw_server.data.pairs import load_pairs
 from cw_server.eval.baselines import BASELINES, centroid_difference
+from cw_server.eval.play import play_pair
 from cw_server.eval.players import BaselinePlayer
 from cw_server.sim.state import SimState
 

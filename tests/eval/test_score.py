@@ -30,8 +30,9 @@ def test_evaluate_plays_a_slice_of_every_offset_and_writes_a_summary(checkpoint,
     summary = json.loads((out / "metrics_summary.json").read_text())
     assert summary["format"] == "contactworld-metrics/1"
     assert set(summary["per_offset"]) == {str(o) for o in OFFSETS}
-    assert all(row["pairs"] == 1 and 0.0 <= row["success_rate"]["mean"] <= 1.0
-               for row in summary["per_offset"].values())
+    solved = {str(e["offset"]): float(e["success"]) for e in summary["episodes"]}  # one pair per offset
+    assert {o: (row["pairs"], row["success_rate"]["mean"]) for o, row in summary["per_offset"].items()} == {
+        o: (1, solved[o]) for o in solved}
     assert len(summary["submission"]["checkpoint_sha256"]) == 64
     assert summary["benchmark"]["version"].startswith("cw-bench-")
     assert summary["provenance"]["checkpoint_sha256"] == summary["submission"]["checkpoint_sha256"]
@@ -55,6 +56,11 @@ def test_a_killed_evaluation_resumes_to_the_same_records(checkpoint, tmp_path):
     untimed = lambda episodes: [{k: v for k, v in e.items() if k != "plan_ms_median"} for e in episodes]  # noqa: E731
     assert untimed(resumed["episodes"]) == untimed(whole["episodes"])
     assert resumed["per_offset"] == whole["per_offset"]
+    # the torn line was cut before appending: a third run finds every episode stored, once
+    played = []
+    again = evaluate_checkpoint(checkpoint, spec, tmp_path / "cut", on_progress=played.append)
+    assert played == [] and untimed(again["episodes"]) == untimed(whole["episodes"])
+    assert len((tmp_path / "cut" / "episodes.jsonl").read_text().splitlines()) == 2
     with pytest.raises(ValueError, match="another spec"):
         evaluate_checkpoint(checkpoint, EvaluationSpec(task="insertion_usb", offsets=(12,), pairs_per_offset=1),
                             tmp_path / "cut")
@@ -74,13 +80,13 @@ def test_evaluate_refuses_a_pickle_in_place_of_a_checkpoint(tmp_path, capsys):
     assert "cw-server evaluate" in capsys.readouterr().err
 
 
-def test_rollout_eval_reports_errors_per_horizon_for_true_zero_and_random_actions(checkpoint, tmp_path, capsys):
+def test_prediction_error_reports_errors_per_horizon_for_true_zero_and_random_actions(checkpoint, tmp_path, capsys):
     from cw_server.data.collector import CollectConfig, collect
 
     data = tmp_path / "heldout.zarr"
     collect(CollectConfig(task="insertion_usb", out=data, episodes=1,
                           modalities=(POINTCLOUD, tactile_force_field_key("right")), progress=False), stream=None)
-    assert cw_server(["rollout-eval", "--checkpoint", str(checkpoint), "--data", str(data), "--episodes", "1",
+    assert cw_server(["prediction-error", "--checkpoint", str(checkpoint), "--data", str(data), "--episodes", "1",
                       "--horizon", "3", "--json"]) == 0
     out = capsys.readouterr().out
     report = json.loads(out[out.index("{"):])
