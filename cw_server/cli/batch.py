@@ -21,21 +21,37 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("spec", type=Path, help="the batch spec (TOML)")
     parser.add_argument("--state-dir", type=Path, default=ServerConfig().state_dir,
                         help="where results.sqlite lives (default: the server's, ./cw_state)")
+    parser.add_argument("--backend", choices=("local", "ray"), default="local",
+                        help="where checkpoint chunks are played: here (local) or on a Ray cluster (ray, "
+                             "pip install '.[cluster]'); baselines always play here")
+    parser.add_argument("--ray-address", default=None, metavar="ADDRESS",
+                        help="the Ray cluster's head (host:6379 or 'auto'); default RAY_ADDRESS, else a local Ray")
 
 
 def run(args: argparse.Namespace) -> int:
     from cw_client import leaderboard
-    from cw_server.eval.batch import run_batch  # torch: only when scoring
+    from cw_server.eval.backends import make_backend
+    from cw_server.eval.backends.base import BackendUnavailable, ChunkFailed
+    from cw_server.eval.batch import on_execution_backend, run_batch, run_local  # torch: only when scoring
     from cw_server.eval.batch_spec import BatchSpecError, load_batch_spec
     from cw_server.eval.store import ResultStore, StoreError
     from cw_server.model.checkpoint import CheckpointError
 
+    if args.ray_address is not None and args.backend != "ray":
+        print("cw-server batch: --ray-address needs --backend ray", file=sys.stderr)
+        return 2
+    execution = None
     try:
         spec = load_batch_spec(args.spec)
+        execution = make_backend(args.backend, args.ray_address) if args.backend != "local" else None
         with ResultStore.in_state_dir(args.state_dir) as store:
-            boards = run_batch(spec, store)
-    except (BatchSpecError, StoreError, CheckpointError, sqlite3.Error, KeyError, ValueError, OSError) as error:
+            boards = run_batch(spec, store, backend=run_local if execution is None else on_execution_backend(execution))
+    except (BatchSpecError, StoreError, CheckpointError, BackendUnavailable, ChunkFailed, sqlite3.Error, KeyError,
+            ValueError, OSError) as error:
         print(f"cw-server batch: {error}", file=sys.stderr)
         return 2
+    finally:
+        if execution is not None:
+            execution.close()
     print(leaderboard.table(boards))
     return 0

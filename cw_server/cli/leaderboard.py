@@ -1,4 +1,5 @@
-"""`cw-server leaderboard` and `cw-server video`: reports from a server's finished jobs."""
+"""`cw-server leaderboard` and `cw-server video`: reports from the results store of a state dir
+(a server's finished jobs and what `cw-server batch` scored there)."""
 from __future__ import annotations
 
 import argparse
@@ -17,17 +18,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     _state_dir(parser)
     parser.add_argument("--out", type=Path, required=True, help="folder for the tables, plots, videos and site")
     parser.add_argument("--videos", type=int, default=2, help="rollout videos per entry (default: 2)")
-    parser.add_argument("--published-only", action="store_true", help="only jobs published for everyone")
+    parser.add_argument("--published-only", action="store_true", help="only entries published for everyone")
 
 
 def run(args: argparse.Namespace) -> int:
-    from cw_server.leaderboard.job_folders import load_state_dir
     from cw_server.leaderboard.report import ReportOptions, write_report
+    from cw_server.leaderboard.store_entries import StoredEntryError, load_store
 
     if args.videos < 0:
         print("cw-server leaderboard: --videos must be >= 0", file=sys.stderr)
         return 2
-    loaded = load_state_dir(args.state_dir, published_only=args.published_only)
+    try:
+        loaded = load_store(args.state_dir, published_only=args.published_only)
+    except StoredEntryError as error:
+        print(f"cw-server leaderboard: {error}", file=sys.stderr)
+        return 2
     for reason in loaded.skipped:
         print(f"skipped {reason}", file=sys.stderr)
     index = write_report(loaded.entries, args.out, ReportOptions(videos_per_entry=args.videos),
@@ -44,17 +49,17 @@ def add_video_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run_video(args: argparse.Namespace) -> int:
-    from cw_server.leaderboard.job_folders import JobFolderError, job_entry
+    from cw_server.leaderboard.store_entries import StoredEntryError, stored_entry
     from cw_server.leaderboard.video import VideoError, episode_video
 
     try:
-        entry = job_entry(args.state_dir, args.job)
+        entry = stored_entry(args.state_dir, args.job)
         if not 0 <= args.episode < len(entry.episodes):
             raise VideoError(f"job {args.job} has episodes 0 to {len(entry.episodes) - 1}, not {args.episode}")
         record = entry.episodes[args.episode]
         video = episode_video(record, args.out, benchmark_version=entry.benchmark_version,
                               gif=True if args.out.suffix == ".gif" else None)
-    except (JobFolderError, VideoError) as error:
+    except (StoredEntryError, VideoError) as error:
         print(f"cw-server video: {error}", file=sys.stderr)
         return 2
     outcome = "solved" if record["success"] else "not solved"

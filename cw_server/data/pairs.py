@@ -49,7 +49,8 @@ class BenchmarkIntegrityError(RuntimeError):
 @dataclass(frozen=True)
 class Pair:
     task_id: str
-    index: int
+    row: int  # position in the task's pair file; seeds the planner's stream for the pair
+    pair: int  # position among its offset's pairs in file order: the protocol's `pair` (offset 12, pair 0..99)
     offset: int
     budget: int
     initial_state: np.ndarray  # SimState vector
@@ -81,7 +82,8 @@ class TaskPairs:
         a = self.arrays
         offset = int(a["offset"][index])
         return Pair(
-            task_id=self.task_id, index=index, offset=offset, budget=int(a["budget"][index]),
+            task_id=self.task_id, row=index, pair=int(np.count_nonzero(a["offset"][:index] == offset)),
+            offset=offset, budget=int(a["budget"][index]),
             initial_state=a["initial_state"][index], goal_state=a["goal_state"][index],
             goal_object_pose=a["goal_object_pose"][index], goal_ee_pose=a["goal_ee_pose"][index],
             actions=a["actions"][index, :offset], episode_seed=int(a["episode_seed"][index]),
@@ -90,11 +92,6 @@ class TaskPairs:
 
     def with_offset(self, offset: int) -> list[Pair]:
         return [self[i] for i in np.flatnonzero(self.arrays["offset"] == offset)]
-
-    def index_in_offset(self, pair: Pair) -> int:
-        """`pair`'s position among its offset's pairs in file order: how the protocol names
-        a pair (offset 12, pair 0..99) and how episode records report it."""
-        return int(np.count_nonzero(self.arrays["offset"][:pair.index] == pair.offset))
 
     @property
     def sha256(self) -> str:

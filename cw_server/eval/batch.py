@@ -10,7 +10,8 @@ as it ends, so a SIGKILL loses at most the units in flight and duplicates nothin
 summary is computed from its stored episodes (cw_client.metrics, as for every job) once
 the last one is in.
 
-Execution goes through one function, `run_local` (every unit in this process, in order),
+Execution goes through one function, `run_local` (every unit in this process, in order), or
+`on_execution_backend(...)` (checkpoint units on an execution backend such as Ray),
 passed to `run_batch` as `backend`: a backend gets the pending units and two callbacks,
 plays each unit with `players.make_player(...)`, and calls `on_unit(unit, records)` in
 the driver's process as units finish (in any order) and `on_episode(unit, record)` as
@@ -25,11 +26,14 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TextIO
 
 from cw_client import leaderboard
 from cw_client.cli_commands.status import format_eta
 from cw_server.data.pairs import Pair, read_manifest
+from cw_server.eval.backends.base import Backend as ExecutionBackend
+from cw_server.eval.backends.base import Work
 from cw_server.eval.baselines import BASELINES
 from cw_server.eval.batch_spec import BatchSpec, BatchSpecError
 from cw_server.eval.evaluation import planner_settings, summarise
@@ -37,7 +41,8 @@ from cw_server.eval.players import Player, make_player
 from cw_server.eval.progress import EtaClock
 from cw_server.eval.spec import EvaluationSpec, full_slice
 from cw_server.eval.store import JobRecord, ResultStore, Submission
-from cw_server.model.identity import ModelSummary, identify
+from cw_server.model.identity import ModelSummary, content_hash, identify
+from cw_server.model.kinds import load_world_model
 from cw_server.provenance import now
 
 
@@ -86,6 +91,37 @@ def run_local(units: Sequence[WorkUnit], on_unit: OnUnit, on_episode: OnEpisode)
             player.close()
 
 
+
+def on_execution_backend(backend: ExecutionBackend) -> Backend:
+    """A batch backend that plays checkpoint units through an execution backend
+    (cw_server.eval.backends: `ray` plays them on a cluster, one actor per free CPU, each
+    holding one model and one simulator set); baselines, which load no model, play here
+    with `run_local`. Each checkpoint is loaded (safely) once here and refused unless its
+    content hash is the planned one; the backend ships its validated bytes, never a path."""
+
+    def run(units: Sequence[WorkUnit], on_unit: OnUnit, on_episode: OnEpisode) -> None:
+        run_local([u for u in units if u.kind != "checkpoint"], on_unit, on_episode)
+        by_job: dict[str, list[WorkUnit]] = {}
+        for unit in units:
+            if unit.kind == "checkpoint":
+                by_job.setdefault(unit.job, []).append(unit)
+        for job, job_units in by_job.items():
+            first = job_units[0]
+            loaded = load_world_model(first.source, threads=first.spec.threads)
+            if first.content_hash is not None and content_hash(loaded) != first.content_hash:
+                raise ValueError(f"checkpoint {first.source} changed: its content hash is not the planned "
+                                 f"{first.content_hash}")
+            by_index = {u.index: u for u in job_units}
+            results = backend.play(Work(job=job, spec=first.spec, loaded=loaded, source=Path(first.source)),
+                                   list(by_index))
+            try:
+                for result in results:
+                    on_unit(by_index[result.unit], result.records)
+            finally:
+                results.close()
+
+    return run
+
 @dataclass(frozen=True)
 class PlannedJob:
     record: JobRecord
@@ -97,11 +133,10 @@ class PlannedJob:
 
     def units(self, stored: set[tuple[int, int, int]]) -> list[WorkUnit]:
         """The units with an episode not yet in `stored` ((offset, pair, seed) keys)."""
-        wire = self.spec.wire_indices()
         return [WorkUnit(job=self.record.id, kind=self.kind, source=self.source, spec=self.spec, index=index,
                          content_hash=self.submission.content_hash)
                 for index, (seed, pairs) in enumerate(self.spec.chunks())
-                if not {(p.offset, wire[p.index], seed) for p in pairs} <= stored]
+                if not {(p.offset, p.pair, seed) for p in pairs} <= stored]
 
 
 def job_id(batch: BatchSpec, identity: dict, spec: EvaluationSpec) -> str:
@@ -112,8 +147,7 @@ def job_id(batch: BatchSpec, identity: dict, spec: EvaluationSpec) -> str:
 
 
 def _job_record(batch: BatchSpec, identity: dict, spec: EvaluationSpec, planner: dict) -> JobRecord:
-    wire = spec.wire_indices()
-    pairs = {str(o): [wire[p.index] for p in spec.pairs() if p.offset == o] for o in spec.offsets}
+    pairs = {str(o): [p.pair for p in spec.pairs() if p.offset == o] for o in spec.offsets}
     return JobRecord(id=job_id(batch, identity, spec), task=spec.task,
                      benchmark_version=read_manifest()["benchmark_version"], offsets=spec.offsets, pairs=pairs,
                      seeds=spec.seeds, full=full_slice(spec.task, pairs), pairs_per_offset=spec.pairs_per_offset,

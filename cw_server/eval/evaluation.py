@@ -90,8 +90,7 @@ def evaluate_checkpoint(checkpoint: str | os.PathLike, spec: EvaluationSpec, out
     clock = time.perf_counter()
     chunks = spec.chunks()
     total = sum(len(pairs) for _, pairs in chunks)
-    wire = spec.wire_indices()
-    keys = [[(job, p.offset, wire[p.index], seed) for p in pairs] for seed, pairs in chunks]
+    keys = [[(job, p.offset, p.pair, seed) for p in pairs] for seed, pairs in chunks]
     stored = _prepare_folder(out_dir, spec, loaded.sha256, job) if out_dir is not None else {}
     episodes = {key: stored[key] for unit in keys if all(k in stored for k in unit) for key in unit}
     todo = [u for u, unit in enumerate(keys) if not all(k in episodes for k in unit)]
@@ -146,12 +145,11 @@ def summarise(records: list[dict], spec: EvaluationSpec, *, submission: dict, pl
               seconds: float, checkpoint_sha256: str | None = None) -> dict:
     """The metrics summary of `records` played on `spec` (cw_client.metrics, the code every
     kind of submission is scored with) with what was played, on which split, how, and provenance."""
-    wire = spec.wire_indices()
     selected = spec.pairs()
     summary = summarise_episodes(
         records, submission=submission,
         benchmark=benchmark_block(spec.task, spec.offsets, spec.pairs_per_offset,
-                                  {o: [wire[p.index] for p in selected if p.offset == o] for o in spec.offsets},
+                                  {o: [p.pair for p in selected if p.offset == o] for o in spec.offsets},
                                   spec.directory))
     summary["planner"] = planner
     summary["provenance"] = provenance(started, seconds, checkpoint_sha256=checkpoint_sha256, threads=spec.threads,

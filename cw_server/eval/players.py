@@ -17,7 +17,7 @@ from typing import Protocol, cast
 
 import numpy as np
 
-from cw_server.data.pairs import Pair, load_pairs
+from cw_server.data.pairs import Pair
 from cw_server.env import make_env
 from cw_server.eval.baselines import BASELINES
 from cw_server.eval.records import wire_record
@@ -44,7 +44,6 @@ class CheckpointPlayer:
     def __init__(self, loaded, spec: EvaluationSpec) -> None:
         """`loaded`: what cw_server.model.kinds.load_world_model returns (either kind)."""
         self.loaded, self.spec = loaded, spec
-        self.wire = spec.wire_indices()
         count = min(spec.envs, len(spec.pairs()))
         self.envs = [make_env(spec.task, modalities=loaded.config.modalities) for _ in range(count)]
 
@@ -54,9 +53,9 @@ class CheckpointPlayer:
         report = None
         if on_record is not None:
             def report(record) -> None:
-                on_record(wire_record(record, seed=seed, pair=self.wire[record.pair_index]))
+                on_record(wire_record(record, seed=seed))
         played = run_pairs_parallel(self.envs, planner, list(pairs), threads=self.spec.threads, on_record=report)
-        return [wire_record(r, seed=seed, pair=self.wire[p.index]) for r, p in zip(played, pairs, strict=True)]
+        return [wire_record(r, seed=seed) for r in played]
 
     def close(self) -> None:
         for env in self.envs:
@@ -72,7 +71,6 @@ class BaselinePlayer:
         if name not in BASELINES:
             raise KeyError(f"no baseline {name!r}; known: {sorted(BASELINES)}")
         self.baseline, self.task = BASELINES[name], task
-        self.pairs = load_pairs(task)
 
     def play(self, seed: int, pairs: Sequence[Pair], on_record: OnRecord | None = None) -> list[dict]:
         records = []
@@ -84,12 +82,12 @@ class BaselinePlayer:
         return records
 
     def play_one(self, seed: int, pair: Pair) -> dict:
-        episode = StreamEpisode(self.task, pair.offset, self.pairs.index_in_offset(pair),
+        episode = StreamEpisode(self.task, pair.offset, pair.pair,
                                 self.baseline.modalities, seed=seed)
         try:
             first = episode.reset()
             initial = SimState.from_vector(pair.initial_state, like=episode.env.get_state())
-            rng = np.random.default_rng([seed, pair.index])
+            rng = np.random.default_rng([seed, pair.row])
             policy = self.baseline.make(pair, initial, first["goal_obs"], rng)
             obs, t, done = first["obs"], 0, pair.budget <= 0
             while not done:

@@ -30,7 +30,8 @@ from cw_server.tasks.success import PoseErrors
 @dataclass
 class EpisodeRecord:
     task_id: str
-    pair_index: int
+    row: int  # Pair.row
+    pair: int  # Pair.pair: the wire index
     offset: int
     budget: int
     success: bool = False
@@ -56,7 +57,8 @@ class EpisodeRecord:
 
 def start_record(pair: Pair, info: dict) -> EpisodeRecord:
     """The record of an episode of `pair`, from the `info` of the restore that began it."""
-    record = EpisodeRecord(task_id=pair.task_id, pair_index=pair.index, offset=pair.offset, budget=pair.budget)
+    record = EpisodeRecord(task_id=pair.task_id, row=pair.row, pair=pair.pair, offset=pair.offset,
+                           budget=pair.budget)
     record.initial_errors = record.final_errors = _floats(info["errors"])
     record.done = record.budget <= 0
     return record
@@ -84,11 +86,10 @@ def record_step(record: EpisodeRecord, action: np.ndarray, info: dict, truncated
     return record.done
 
 
-def wire_record(record: EpisodeRecord, *, seed: int, pair: int) -> dict:
-    """`record` as the protocol's episode record; `pair` is the wire index
-    (TaskPairs.index_in_offset)."""
+def wire_record(record: EpisodeRecord, *, seed: int) -> dict:
+    """`record` as the protocol's episode record (its `pair` is the wire index, Pair.pair)."""
     return {
-        "task": record.task_id, "pair": int(pair), "offset": int(record.offset),
+        "task": record.task_id, "pair": int(record.pair), "offset": int(record.offset),
         "budget": int(record.budget), "seed": int(seed), "steps": int(record.steps), "success": bool(record.success),
         "steps_to_success": int(record.steps) if record.success else None, "truncated": bool(record.truncated),
         "initial_errors": dict(record.initial_errors), "final_errors": dict(record.final_errors),

@@ -43,7 +43,7 @@ def run_pair(env, planner, pair: Pair, *, threads: int | None = None) -> Episode
     with torch_threads(threads):
         goal_obs = goal_observation(env, pair)
         start = time.perf_counter()
-        planner.reset(goal_obs, stream=pair.index)
+        planner.reset(goal_obs, stream=pair.row)
         goal_ms = (time.perf_counter() - start) * 1e3
         obs, info = restore_pair(env, pair)
         record = start_record(pair, info)
@@ -90,7 +90,7 @@ def _run_chunk(envs: list, planner, pairs: list[Pair],
     """One lockstep batch; `on_record` hears of each episode as it ends (progress per episode)."""
     goals = [goal_observation(env, pair) for env, pair in zip(envs, pairs, strict=True)]
     start = time.perf_counter()
-    planner.reset_batch(goals, streams=[pair.index for pair in pairs])
+    planner.reset_batch(goals, streams=[pair.row for pair in pairs])
     goal_ms = (time.perf_counter() - start) * 1e3
     observations, records = [], []
     for env, pair in zip(envs, pairs, strict=True):

@@ -64,10 +64,6 @@ class EvaluationSpec:
         pairs = self.pairs()
         return [(seed, pairs[i:i + self.envs]) for seed in self.seeds for i in range(0, len(pairs), self.envs)]
 
-    def wire_indices(self) -> dict[int, int]:
-        """Global pair index -> its wire index (position within its offset)."""
-        pairs = load_pairs(self.task, self.directory)
-        return {p.index: pairs.index_in_offset(p) for p in self.pairs()}
 
 
 def full_slice(task: str, pairs: dict, directory: Path = BENCHMARK_DIR) -> bool:

@@ -49,8 +49,8 @@ class ResetRefused(RuntimeError):
 class PairEpisode:
     """One pair played in `env`, recorded by the one recorder."""
 
-    def __init__(self, env, pair: Pair, wire_pair: int, seed: int) -> None:
-        self.env, self.pair, self.wire_pair, self.seed = env, pair, wire_pair, int(seed)
+    def __init__(self, env, pair: Pair, seed: int) -> None:
+        self.env, self.pair, self.seed = env, pair, int(seed)
         self.record: EpisodeRecord | None = None
 
     def reset(self) -> dict:
@@ -79,7 +79,7 @@ class PairEpisode:
 
     def wire_record(self) -> dict | None:
         """The episode record (nil before the first reset)."""
-        return None if self.record is None else wire_record(self.record, seed=self.seed, pair=self.wire_pair)
+        return None if self.record is None else wire_record(self.record, seed=self.seed)
 
 
 class StreamEpisode:
@@ -96,7 +96,7 @@ class StreamEpisode:
         if not 0 <= pair < len(chosen):
             raise IndexError(f"pair {pair} out of range: offset {offset} of {task} has {len(chosen)} pairs")
         self.env = make_env(task, modalities=modalities)
-        self.episode = PairEpisode(self.env, chosen[pair], pairs.index_in_offset(chosen[pair]), seed)
+        self.episode = PairEpisode(self.env, chosen[pair], seed)
 
     @property
     def budget(self) -> int:
@@ -128,7 +128,7 @@ class ScoredRun:
         self.submission, self.pairs_per_offset = dict(submission), pairs_per_offset
         pairs: TaskPairs = load_pairs(task, directory)
         by_offset = {o: pairs.with_offset(o) for o in {offset for offset, _ in plan}}
-        self.plan = [(by_offset[offset][index], index) for offset, index in plan]
+        self.plan = [by_offset[offset][index] for offset, index in plan]
         self.env = make_env(task, modalities=modalities)
         self.current: PairEpisode | None = None
         self.records: list[dict] = []
@@ -154,10 +154,9 @@ class ScoredRun:
         if current is None or current.stepped:
             if self.finished:
                 raise EpisodeOver(f"the run is over: all {self.episodes} episodes were played; close the session")
-            pair, wire = self.plan[len(self.records)]
-            self.current = current = PairEpisode(self.env, pair, wire, seed=0)
+            self.current = current = PairEpisode(self.env, self.plan[len(self.records)], seed=0)
         reply = current.reset()
-        return {**reply, **self._where(), "offset": current.pair.offset, "pair": current.wire_pair}
+        return {**reply, **self._where(), "offset": current.pair.offset, "pair": current.pair.pair}
 
     def step(self, action) -> dict:
         """A step; `errors`, `success`, `truncated` and `sim_fault` only once the episode is over."""
@@ -177,8 +176,8 @@ class ScoredRun:
         return {**reply, **where, "run_finished": self.finished}
 
     def _write_summary(self) -> None:
-        offsets = list(dict.fromkeys(pair.offset for pair, _ in self.plan))
-        pairs = {o: [wire for pair, wire in self.plan if pair.offset == o] for o in offsets}
+        offsets = list(dict.fromkeys(pair.offset for pair in self.plan))
+        pairs = {o: [pair.pair for pair in self.plan if pair.offset == o] for o in offsets}
         summary = summarise_episodes(self.records, submission=self.submission,
                                      benchmark=benchmark_block(self.task, offsets, self.pairs_per_offset, pairs,
                                                                self.directory))

@@ -6,8 +6,8 @@ that `cw_client.metrics.summarise_episodes` made. Success counts per offset are 
 from the episode records, so confidence intervals use the real number of episodes.
 
 An entry's *column* is what the paper's tables put in a column: its modality combination
-(visual modality plus tactile kind, e.g. "PointCloud+FF"); an entry without modalities (a
-baseline that sees no observation) is a column of its own, named after the submission.
+(visual modality plus tactile kind, e.g. "PointCloud+FF"); a built-in baseline, and any
+entry without modalities, is a column of its own, named after the submission.
 """
 from __future__ import annotations
 
@@ -93,7 +93,9 @@ class Entry:
 
     @property
     def column(self) -> Column:
-        return column_of(self.modalities, self.submission)
+        """A built-in baseline is a column of its own whatever it observes (the centroid servo
+        sees the point cloud but is no PointCloud world model)."""
+        return column_of(() if self.kind == "baseline" else self.modalities, self.submission)
 
     @classmethod
     def from_summary(cls, summary: dict, *, entry_id: str, modalities: Sequence[str], kind: str | None = None,

@@ -378,8 +378,7 @@ class Server:
         self._check_session_room(caller)
         self.quotas.check_jobs(caller.user, self.jobs.queued_by(caller.user))
         self.quotas.check_submission(caller.user, task)
-        wire = spec.wire_indices()
-        plan = [[p.offset, wire[p.index]] for p in spec.pairs()]
+        plan = [[p.offset, p.pair] for p in spec.pairs()]
         job = Job(id=self.jobs.new_id(), name=spec.name, task=task, spec=spec.to_dict(), checkpoint_sha256=None,
                   total=len(plan), owner=caller.user, kind=STREAM, split=self.catalogue.split,
                   benchmark_version=self.catalogue.benchmark_version, modalities=list(modalities))

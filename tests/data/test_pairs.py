@@ -54,7 +54,7 @@ def test_pairs_match_their_hash_and_the_protocol(task_id):
         like = env.get_state()
         for pair in pairs:
             initial = SimState.from_vector(pair.initial_state, like=like)
-            assert not success(initial, pair.goal), f"pair {pair.index} is solved at step 0"
+            assert not success(initial, pair.goal), f"pair {pair.row} is solved at step 0"
             assert np.isfinite(pair.actions).all() and pair.actions.shape == (pair.offset, env.task.spec.action_dim)
     finally:
         env.close()
@@ -67,7 +67,7 @@ def test_a_few_pairs_replay_to_success(task_id):
     try:
         for pair in pairs.with_offset(12)[:2]:
             record = play_pair(env, pair, replay_actions(pair), steps=pair.offset)
-            assert record.success and record.steps <= pair.offset, f"pair {pair.index}"
+            assert record.success and record.steps <= pair.offset, f"pair {pair.row}"
     finally:
         env.close()
 

@@ -119,3 +119,25 @@ def test_server_jobs_play_their_chunks_on_the_cluster(cluster, local_summary, tm
     summary = json.loads((queue.folder(job.id) / "metrics_summary.json").read_text())
     assert_same_score(summary, {**local_summary, "submission": summary["submission"]})
     assert summary["provenance"]["backend"]["name"] == "ray"
+
+
+def test_a_batch_plays_its_checkpoint_on_the_cluster_as_the_local_job_does(cluster, local_summary, tmp_path):
+    """`cw-server batch --backend ray`: the checkpoint's units go to the cluster, the
+    baselines play here, and the stored entry scores as the local evaluation does."""
+    from cw_server.eval.batch import on_execution_backend, run_batch
+    from cw_server.eval.batch_spec import BatchSpec, CheckpointEntry
+    from cw_server.eval.store import ResultStore
+
+    batch = BatchSpec(name="on-ray", tasks=(SPEC.task,), offsets=SPEC.offsets, pairs_per_offset=1, envs=1, threads=1,
+                      baselines=("hold",), checkpoints=(CheckpointEntry(path=REFERENCE_CHECKPOINT, name="ref"),))
+    backend = make_backend("ray", cluster, workers=1)
+    try:
+        with ResultStore.in_state_dir(tmp_path) as store:
+            run_batch(batch, store, backend=on_execution_backend(backend), out=open(os.devnull, "w"))
+            rows = {row["name"]: row for row in store.entries()}
+            summary = store.summary(rows["ref"]["job"])
+    finally:
+        backend.close()
+    assert set(rows) == {"ref", "hold"} and rows["hold"]["episodes"] == 2
+    assert untimed(summary["episodes"]) == untimed(local_summary["episodes"])
+    assert summary["per_offset"] == local_summary["per_offset"]

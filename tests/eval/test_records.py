@@ -63,7 +63,7 @@ def test_a_planned_episode_ended_by_a_fault_stops_there_and_is_recorded():
         env.close()
     assert record.steps == 4 < pair.budget and not record.success and not record.truncated
     assert "m/s" in record.sim_fault
-    assert wire_record(record, seed=0, pair=0)["sim_fault"] == record.sim_fault
+    assert wire_record(record, seed=0)["sim_fault"] == record.sim_fault
 
 
 @pytest.mark.parametrize("offset, index", [(12, 0), (12, 1), (48, 7)])

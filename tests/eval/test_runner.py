@@ -89,7 +89,7 @@ def test_run_pair_records_a_closed_loop_episode(env, pairs):
     model = CentroidModel()
     record = run_pair(env, CEMPlanner(model, SMALL), pair, threads=1)
 
-    assert (record.task_id, record.pair_index, record.offset, record.budget) == (TASK, 0, 12, 15)
+    assert (record.task_id, record.row, record.offset, record.budget) == (TASK, 0, 12, 15)
     assert 1 <= record.steps <= pair.budget and (record.success or record.steps == pair.budget)
     assert len(record.costs) == len(record.errors) == len(record.plan_ms) == len(record.actions) == record.steps
     assert model.encode_calls == 1 + record.steps  # the goal once, then each observation once
@@ -154,7 +154,7 @@ def test_parallel_runner_equals_sequential(pairs):
     finally:
         for e in envs:
             e.close()
-    assert [r.pair_index for r in parallel] == [0, 100, 1]
+    assert [r.row for r in parallel] == [0, 100, 1]
     assert sorted(map(id, seen)) == sorted(map(id, parallel))  # each record reported once, as its episode ends
     assert [r.steps for r in parallel] == [r.steps for r in sequential]
     for one, other in zip(sequential, parallel, strict=True):

@@ -1,4 +1,4 @@
-"""The whole report from a real server's finished jobs: loader, tables, plots, videos, the
+"""The whole report from a real server's finished jobs: the store loader, tables, plots, videos, the
 site in a headless browser, and `cw-server video`."""
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from cw_client.client import Client
 from cw_client.jobs import submit_checkpoint, wait
 from cw_client.modalities import POINTCLOUD, tactile_force_field_key
 from cw_server.cli.main import main
-from cw_server.leaderboard.job_folders import load_state_dir
+from cw_server.leaderboard.store_entries import load_store
 from cw_server.paths import ASSETS_DIR
 from tests.leaderboard import browser
 
@@ -39,15 +39,15 @@ def report(jobs, tmp_path_factory):
     return out
 
 
-def test_entries_are_loaded_from_the_job_folders(jobs):
+def test_entries_are_loaded_from_the_results_store(jobs):
     state_dir, summaries = jobs
-    loaded = load_state_dir(state_dir)
+    loaded = load_store(state_dir)
     assert loaded.skipped == []
     entries = {e.id: e for e in loaded.entries}
     assert set(entries) == set(summaries)
     for job, summary in summaries.items():
         entry = entries[job]
-        assert entry.modalities == (POINTCLOUD, tactile_force_field_key("right"))  # from the checkpoint's config
+        assert entry.modalities == (POINTCLOUD, tactile_force_field_key("right"))  # the store's submission row
         assert entry.split == "dev" and entry.benchmark_version == summary["benchmark"]["version"]
         assert entry.success_rate == summary["overall"]["success_rate"]["mean"]
         assert entry.per_offset[12].successes == sum(r["success"] for r in summary["episodes"])
