@@ -63,11 +63,10 @@ def _percentiles(samples: list[float]) -> tuple[float, float]:
     return float(np.median(samples)), float(np.percentile(samples, 95))
 
 
-def _latency(config: ModelConfig, precision: str, plans: int) -> dict:
-    torch.manual_seed(0)
-    model = WorldModel(config).eval()
+def _timed_plans(model, planner: CEMPlanner, config: ModelConfig, plans: int) -> dict:
+    """Median/p95 of `plans` CEM steps of `planner` and of the bare forward pass (encode one
+    observation, roll 100 candidates out) of `model`, on the same observations."""
     frames = _observations(config.modalities, plans + 1)
-    planner = CEMPlanner(model, CEMConfig(rollout_precision=precision))
     planner.reset(frames[-1])
     planner.plan(frames[0])  # warm-up
     plan_ms = []
@@ -84,7 +83,14 @@ def _latency(config: ModelConfig, precision: str, plans: int) -> dict:
             z = model.encode(batch)
             model.rollout(z.expand(actions.shape[0], -1), actions)
             bare_ms.append((time.perf_counter() - start) * 1e3)
-    return {"plan": _percentiles(plan_ms), "bare": _percentiles(bare_ms), "latent": model.latent_size}
+    return {"plan": _percentiles(plan_ms), "bare": _percentiles(bare_ms)}
+
+
+def _latency(config: ModelConfig, precision: str, plans: int) -> dict:
+    torch.manual_seed(0)
+    model = WorldModel(config).eval()
+    planner = CEMPlanner(model, CEMConfig(rollout_precision=precision))
+    return {**_timed_plans(model, planner, config, plans), "latent": model.latent_size}
 
 
 def _onnx_latency(config: ModelConfig, plans: int, threads: int) -> dict:
@@ -99,24 +105,7 @@ def _onnx_latency(config: ModelConfig, plans: int, threads: int) -> dict:
         path = Path(folder) / "model.tar"
         path.write_bytes(archive_bytes(reference_manifest(model, None, {}), reference_graphs(model)))
         onnx_model = load_onnx_checkpoint(path, session=SessionLimits(threads=threads)).model
-    frames = _observations(config.modalities, plans + 1)
-    planner = CEMPlanner(onnx_model)
-    planner.reset(frames[-1])
-    planner.plan(frames[0])  # warm-up
-    plan_ms = []
-    for obs in frames[:plans]:
-        start = time.perf_counter()
-        planner.plan(obs)
-        plan_ms.append((time.perf_counter() - start) * 1e3)
-    bare_ms = []
-    actions = torch.zeros(CEMConfig().samples, CEMConfig().horizon, config.action_dim)
-    for obs in frames[:plans]:
-        batch = {k: torch.from_numpy(np.asarray(v)[None]) for k, v in obs.items()}
-        start = time.perf_counter()
-        z = onnx_model.encode(batch)
-        onnx_model.rollout(z.expand(actions.shape[0], -1), actions)
-        bare_ms.append((time.perf_counter() - start) * 1e3)
-    return {"plan": _percentiles(plan_ms), "bare": _percentiles(bare_ms), "latent": model.latent_size}
+    return {**_timed_plans(onnx_model, CEMPlanner(onnx_model), config, plans), "latent": model.latent_size}
 
 
 def _training_rate(config: ModelConfig, steps: int = 3, batch: int = 64) -> float:

@@ -21,21 +21,26 @@ class Writable(Protocol):
     def write(self, data: bytes, /) -> object: ...
 
 
-def write_canonical_tar(members: dict[str, bytes], out: Writable) -> None:
-    """Write the canonical archive of MEMBERS (the bytes of config.json and model.safetensors)
-    to OUT, which need only `write` (a file, a hash sink): tar's stream mode never seeks."""
+def write_canonical_tar(members: dict[str, bytes], out: Writable, order: tuple[str, ...] = MEMBERS) -> None:
+    """Write the canonical archive of MEMBERS (by default the bytes of config.json and
+    model.safetensors; an ONNX checkpoint passes its own member `order`, optional members
+    left out) to OUT, which need only `write` (a file, a hash sink): tar's stream mode never
+    seeks."""
+    stray = set(members) - set(order)
+    if stray:
+        raise ValueError(f"members {sorted(stray)} have no place in the archive order {order}")
     with tarfile.open(fileobj=out, mode="w|", format=tarfile.USTAR_FORMAT) as tf:  # type: ignore[call-overload]
-        for name in MEMBERS:
+        for name in (n for n in order if n in members):
             info = tarfile.TarInfo(name)
             info.size = len(members[name])
             info.mode, info.mtime, info.uid, info.gid, info.uname, info.gname = 0o644, 0, 0, 0, "", ""
             tf.addfile(info, io.BytesIO(members[name]))
 
 
-def canonical_tar(members: dict[str, bytes]) -> bytes:
+def canonical_tar(members: dict[str, bytes], order: tuple[str, ...] = MEMBERS) -> bytes:
     """The canonical archive of MEMBERS as bytes."""
     out = io.BytesIO()
-    write_canonical_tar(members, out)
+    write_canonical_tar(members, out, order)
     return out.getvalue()
 
 

@@ -15,6 +15,7 @@ import os
 import re
 import stat
 import tarfile
+from collections.abc import Callable
 from pathlib import Path, PurePosixPath
 from typing import BinaryIO
 
@@ -145,35 +146,34 @@ def read_folder_members(directory: Path, max_bytes: int, max_config_bytes: int) 
             blob.close()
 
 
-def _tar_members(data: bytes, where: str, max_bytes: int, max_config_bytes: int) -> dict[str, bytes]:
+def strict_tar_members(data: bytes, where: str, *, limit_of: Callable[[str], int],
+                       check_name: Callable[[str, str], None], max_members: int) -> dict[str, bytes]:
+    """The regular-file members of an uncompressed tar, each refused before it is read when
+    it is a link, device, fifo or sparse file, has a name `check_name(name, where)` refuses,
+    is a duplicate, or is larger than `limit_of(name)`; more than `max_members` members,
+    a truncated member or data after the archive's end are refused too. The one reader of
+    submitted archives: reference checkpoints and ONNX checkpoints alike."""
     members: dict[str, bytes] = {}
     try:
         with tarfile.open(fileobj=io.BytesIO(data), mode="r:") as tf:
             count = 0
-            while True:
-                info = tf.next()
-                if info is None:
-                    break
+            while (info := tf.next()) is not None:
                 count += 1
-                if count > MAX_ARCHIVE_MEMBERS:
-                    raise MalformedCheckpoint(f"{where} holds more than {MAX_ARCHIVE_MEMBERS} members")
+                if count > max_members:
+                    raise MalformedCheckpoint(f"{where} holds more than {max_members} members")
                 name = info.name
                 if info.issym() or info.islnk():
-                    raise UnsafeCheckpoint(f"{where}: member {name!r} is a link")
-                if info.ischr() or info.isblk() or info.isfifo() or info.isdev():
-                    raise UnsafeCheckpoint(f"{where}: member {name!r} is a device or fifo")
-                if info.issparse():
-                    raise UnsafeCheckpoint(f"{where}: member {name!r} is a sparse file")
-                check_member_name(name.rstrip("/") if info.isdir() else name, where)
+                    raise UnsafeCheckpoint(f"{where}: member {name!r:.80} is a link")
+                if info.ischr() or info.isblk() or info.isfifo() or info.isdev() or info.issparse():
+                    raise UnsafeCheckpoint(f"{where}: member {name!r:.80} is a device, fifo or sparse file")
+                check_name(name.rstrip("/") if info.isdir() else name, where)
                 if info.isdir() or not info.isreg():
                     raise MalformedCheckpoint(f"{where}: member {name!r} is not a regular file")
                 if name in members:
                     raise UnsafeCheckpoint(f"{where}: duplicate member {name!r}")
-                check_limit(info.size, _member_limit(name, max_bytes, max_config_bytes), f"{where}: {name}")
+                check_limit(info.size, limit_of(name), f"{where}: {name}")
                 member = tf.extractfile(info)
-                if member is None:
-                    raise MalformedCheckpoint(f"{where}: member {name!r} has no data")
-                content = member.read(info.size + 1)
+                content = member.read(info.size + 1) if member is not None else b""
                 if len(content) != info.size:
                     raise MalformedCheckpoint(f"{where}: member {name!r} is truncated")
                 members[name] = content
@@ -210,7 +210,8 @@ def read_archive(path: Path, max_bytes: int, max_config_bytes: int) -> tuple[dic
                                "numpy .npz files are zips that hold pickles; a checkpoint is a plain tar "
                                "(pack_checkpoint) or a folder")
     if data[257:262] == b"ustar":
-        members = _tar_members(data, where, max_bytes, max_config_bytes)
+        members = strict_tar_members(data, where, check_name=check_member_name, max_members=MAX_ARCHIVE_MEMBERS,
+                                     limit_of=lambda name: _member_limit(name, max_bytes, max_config_bytes))
     elif looks_like_old_pickle(data):
         raise UnsafeCheckpoint(f"{where} looks like a protocol-0/1 pickle; pickles run code when loaded")
     elif len(data) > 8 and data[8:9] == b"{":

@@ -24,7 +24,6 @@ Every refusal is a `CheckpointError` subclass, as for the reference format.
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 import math
 import os
@@ -36,15 +35,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from cw_client.checkpoint_archive import canonical_tar
 from cw_client.modalities import MODALITY_SPECS
 from cw_server.model.checkpoint import (
-    CheckpointError,
     CheckpointTooLarge,
     ChecksumMismatch,
     MalformedCheckpoint,
     UnsafeCheckpoint,
     UnsupportedCheckpoint,
 )
+from cw_server.model.checkpoint.archive import strict_tar_members
 
 FORMAT = "contactworld-onnx/1"
 CONFIG = "config.json"
@@ -202,42 +202,6 @@ def _member_name(name: str, where: str) -> None:
                                   f"{CONFIG}, {ENCODER}, one of {PREDICTOR} / {ROLLOUT}, optionally {COST}")
 
 
-def _tar_members(data: bytes, where: str, limits: OnnxLimits) -> dict[str, bytes]:
-    members: dict[str, bytes] = {}
-    try:
-        with tarfile.open(fileobj=io.BytesIO(data), mode="r:") as tf:
-            while (info := tf.next()) is not None:
-                if len(members) >= len(MEMBER_ORDER):
-                    raise MalformedCheckpoint(f"{where} holds more than {len(MEMBER_ORDER)} members")
-                name = info.name
-                if info.issym() or info.islnk():
-                    raise UnsafeCheckpoint(f"{where}: member {name!r:.80} is a link")
-                if info.isdev() or info.issparse():
-                    raise UnsafeCheckpoint(f"{where}: member {name!r:.80} is a device, fifo or sparse file")
-                _member_name(name.rstrip("/") if info.isdir() else name, where)
-                if not info.isreg():
-                    raise MalformedCheckpoint(f"{where}: member {name!r} is not a regular file")
-                if name in members:
-                    raise UnsafeCheckpoint(f"{where}: duplicate member {name!r}")
-                limit = limits.config_bytes if name == CONFIG else limits.graph_bytes
-                if info.size > limit:
-                    raise CheckpointTooLarge(f"{where}: {name} is {info.size} bytes, above the limit of {limit}; "
-                                             "not read")
-                member = tf.extractfile(info)
-                content = member.read(info.size + 1) if member is not None else b""
-                if len(content) != info.size:
-                    raise MalformedCheckpoint(f"{where}: member {name!r} is truncated")
-                members[name] = content
-            end = tf.offset
-    except CheckpointError:
-        raise
-    except (tarfile.TarError, ValueError, OSError, EOFError, UnicodeError) as error:
-        raise MalformedCheckpoint(f"{where} is not a valid tar archive: {error}") from None
-    if data[end:].strip(b"\x00"):
-        raise MalformedCheckpoint(f"{where} has data after the end of the tar archive")
-    return members
-
-
 def _read_file(path: Path, limit: int, where: str) -> bytes:
     """A regular file's bytes (no links followed), refused before reading when above `limit`."""
     try:
@@ -269,7 +233,8 @@ def read_archive(path: str | os.PathLike, limits: OnnxLimits = DEFAULT_LIMITS, *
         raise ChecksumMismatch(f"{where}: sha256 {digest} does not match the expected {expected_sha256:.64}")
     if data[257:262] != b"ustar":
         raise UnsupportedCheckpoint(f"{where} is not an uncompressed tar archive")
-    members = _tar_members(data, where, limits)
+    members = strict_tar_members(data, where, check_name=_member_name, max_members=len(MEMBER_ORDER),
+                                 limit_of=lambda name: limits.config_bytes if name == CONFIG else limits.graph_bytes)
     if CONFIG not in members or ENCODER not in members:
         raise MalformedCheckpoint(f"{where} lacks {[n for n in (CONFIG, ENCODER) if n not in members]}")
     if (PREDICTOR in members) == (ROLLOUT in members):
@@ -281,16 +246,7 @@ def archive_bytes(manifest: dict, graphs: dict[str, bytes]) -> bytes:
     """The canonical archive of MANIFEST (config.json's content) and GRAPHS: uncompressed
     ustar, members in MEMBER_ORDER with fixed metadata, so a model always packs to the same bytes."""
     text = json.dumps(manifest, indent=2, sort_keys=True, allow_nan=False, ensure_ascii=False) + "\n"
-    members = {CONFIG: text.encode("utf-8"), **graphs}
-    out = io.BytesIO()
-    with tarfile.open(fileobj=out, mode="w", format=tarfile.USTAR_FORMAT) as tf:
-        for name in MEMBER_ORDER:
-            if name in members:
-                info = tarfile.TarInfo(name)
-                info.size = len(members[name])
-                info.mode, info.mtime, info.uid, info.gid, info.uname, info.gname = 0o644, 0, 0, 0, "", ""
-                tf.addfile(info, io.BytesIO(members[name]))
-    return out.getvalue()
+    return canonical_tar({CONFIG: text.encode("utf-8"), **graphs}, MEMBER_ORDER)
 
 
 def write_archive(path: str | os.PathLike, manifest: dict, graphs: dict[str, bytes]) -> str:
