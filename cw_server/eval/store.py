@@ -27,10 +27,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from cw_server.data.pairs import DEV_SPLIT  # the shipped pairs
+
 STORE_FILE = "results.sqlite"
 SCHEMA_VERSION = 1
 KINDS = ("checkpoint", "baseline", "stream")
-DEV_SPLIT = "dev"  # the shipped pairs
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS submissions (

@@ -24,8 +24,7 @@ from cw_client.modalities import (
     tactile_force_field_key,
     tactile_rgb_key,
 )
-
-DEFAULT_SPLIT = "dev"  # summaries written before splits existed were all scored on the shipped pairs
+from cw_server.data.pairs import DEV_SPLIT  # summaries written before splits existed: all dev
 
 VISUAL_LABELS = {WRIST: "Wrist", FRONT: "Front", POINTCLOUD: "PointCloud"}
 TACTILE_LABELS = {"depth": "+Depth", "rgb": "+RGB", "force_field": "+FF"}
@@ -117,7 +116,7 @@ class Entry:
         return cls(
             id=entry_id, submission=str(summary["submission"]["name"]),
             kind=kind or str(summary["submission"]["kind"]), modalities=tuple(modalities), task=benchmark["task"],
-            split=str(benchmark.get("split", DEFAULT_SPLIT)), benchmark_version=str(benchmark["version"]),
+            split=str(benchmark.get("split", DEV_SPLIT)), benchmark_version=str(benchmark["version"]),
             offsets=offsets, pairs=pairs, per_offset=per_offset,
             success_rate=float(summary["overall"]["success_rate"]["mean"]),
             seeds=tuple(int(s) for s in summary["seeds"]),

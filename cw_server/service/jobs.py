@@ -68,7 +68,7 @@ class Job:
     published: bool = False  # listed by `results` for everyone, not only its owner
     restarts: int = 0  # automatic restarts after its process died
     kind: str = CHECKPOINT  # CHECKPOINT: an evaluation process plans; STREAM: a session's client acted
-    split: str = "dev"  # the benchmark split it was scored on
+    split: str = DEV_SPLIT  # the benchmark split it was scored on
     benchmark_version: str | None = None
     modalities: list[str] | None = None  # what a stream run's policy observed (a checkpoint's are in its config)
 
