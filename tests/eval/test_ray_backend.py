@@ -20,6 +20,7 @@ from cw_server.eval.backends import make_backend
 from cw_server.eval.backends.base import Backend, ChunkFailed, ChunkResult, Work, episode_key
 from cw_server.eval.evaluation import evaluate_checkpoint
 from cw_server.eval.spec import EvaluationSpec
+from cw_server.eval.store import ResultStore
 from cw_server.model.checkpoint import pack_checkpoint
 from cw_server.paths import REFERENCE_CHECKPOINT, REFERENCE_TASK
 from cw_server.service.jobs import DONE, FINAL, Job, JobQueue
@@ -64,8 +65,8 @@ class KillAfterFirstChunk:
         self.backend, self.name = backend, backend.name
         self.results: list[ChunkResult] = []
 
-    def play(self, work: Work, units: Iterable[int]) -> Generator[ChunkResult, None, None]:
-        for result in self.backend.play(work, units):
+    def play(self, work: Work, units: Iterable[int], on_record=None) -> Generator[ChunkResult, None, None]:
+        for result in self.backend.play(work, units, on_record=on_record):
             self.results.append(result)
             if len(self.results) == 1:
                 os.kill(result.worker_pid, signal.SIGKILL)
@@ -105,7 +106,7 @@ def test_chunks_that_keep_failing_fail_the_job_with_the_reason(cluster, tmp_path
 def test_server_jobs_play_their_chunks_on_the_cluster(cluster, local_summary, tmp_path):
     """The job queue's own process for a job (`job_worker --backend ray`) connects to the
     cluster by address and plays the job's chunks there."""
-    queue = JobQueue(tmp_path / "jobs", backend="ray", ray_address=cluster)
+    queue = JobQueue(tmp_path / "jobs", ResultStore.in_state_dir(tmp_path), backend="ray", ray_address=cluster)
     job = Job(id=queue.new_id(), name="on-ray", task=SPEC.task, spec=SPEC.to_dict(), checkpoint_sha256="", total=2)
     queue.folder(job.id).mkdir(parents=True)
     job.checkpoint_sha256 = pack_checkpoint(REFERENCE_CHECKPOINT, queue.folder(job.id) / "checkpoint.tar")
