@@ -30,8 +30,11 @@ def test_demo_scores_the_reference_as_the_readme_says_and_stops_the_server(tmp_p
     out = tmp_path / "out"
     assert main(["demo", "--out", str(out), "--state-dir", str(tmp_path / "state")]) == 0
     summary = json.loads((out / "metrics_summary.json").read_text())
-    assert summary["submission"] == {"kind": "checkpoint", "name": REFERENCE_SHA256[:12],
-                                     "checkpoint_sha256": REFERENCE_SHA256}
+    submission = summary["submission"]
+    assert {k: submission[k] for k in ("kind", "name", "checkpoint_sha256")} == {
+        "kind": "checkpoint", "name": REFERENCE_SHA256[:12], "checkpoint_sha256": REFERENCE_SHA256}
+    assert len(submission["content_hash"]) == 64 and submission["task"] == "insertion_usb"
+    assert submission["modalities"] == ["pointcloud", "tactile_force_field_right"]
     assert [summary["benchmark"]["pairs"][o] for o in OFFSETS] == [[0, 1, 2, 3, 4]] * 4
     assert len(summary["episodes"]) == 20 and summary["provenance"]["torch"]
     overall, per_offset = documented_demo_score()

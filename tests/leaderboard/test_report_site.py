@@ -126,8 +126,8 @@ def test_video_command_renders_one_episode_of_a_job(jobs, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("arguments, message", [
-    (["--job", "j-nope", "--episode", "0"], "no job 'j-nope'"),
-    (["--job", "../jobs", "--episode", "0"], "no job"),
+    (["--job", "j-nope", "--episode", "0"], "no finished job 'j-nope'"),
+    (["--job", "../jobs", "--episode", "0"], "no finished job"),
     (["--episode", "99"], "has episodes 0 to 0"),
 ])
 def test_video_command_refuses_what_does_not_exist(jobs, tmp_path, capsys, arguments, message):

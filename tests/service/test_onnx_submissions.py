@@ -101,7 +101,10 @@ def test_an_onnx_world_model_is_planned_on_the_server_and_scored(name, archives,
     job = submit_checkpoint(client, archives[name], "insertion_usb", name=name, **SLICE)
     summary = wait(client, job, poll_s=0.2, timeout_s=300)
     digest = hashlib.sha256(archives[name].read_bytes()).hexdigest()
-    assert summary["submission"] == {"kind": "checkpoint", "name": name, "checkpoint_sha256": digest}
+    submission = summary["submission"]
+    assert {k: submission[k] for k in ("kind", "name", "checkpoint_sha256")} == {
+        "kind": "checkpoint", "name": name, "checkpoint_sha256": digest}
+    assert len(submission["content_hash"]) == 64 and submission["parameters"] is None  # not read from graphs
     assert summary["planner"]["samples"] == 100 and summary["planner"]["horizon"] == 6
     assert summary["provenance"]["checkpoint_format"] == "contactworld-onnx/1"
     assert summary["provenance"]["onnxruntime"] == onnxruntime.__version__
