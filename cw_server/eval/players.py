@@ -23,7 +23,7 @@ from cw_server.eval.baselines import BASELINES
 from cw_server.eval.records import wire_record
 from cw_server.eval.runner import run_pairs_parallel
 from cw_server.eval.spec import EvaluationSpec
-from cw_server.eval.stream import StreamEpisode
+from cw_server.eval.stream import PairEpisode
 from cw_server.model.identity import content_hash
 from cw_server.model.kinds import load_world_model
 from cw_server.planning.cem import CEMConfig, CEMPlanner, PlanningModel
@@ -64,13 +64,16 @@ class CheckpointPlayer:
 
 class BaselinePlayer:
     """A named baseline (baselines.BASELINES) played as an action stream, one episode after
-    another, through the same episode recorder as a client's session. Its generator is
-    seeded by (seed, pair), so every episode's actions are fixed whatever else runs."""
+    another in one environment, through the same episode recorder as a client's session.
+    Its generator is seeded by (seed, pair), so every episode's actions are fixed whatever
+    else runs; every episode starts from its pair's restore, so sharing the environment
+    changes no record."""
 
     def __init__(self, name: str, task: str) -> None:
         if name not in BASELINES:
             raise KeyError(f"no baseline {name!r}; known: {sorted(BASELINES)}")
-        self.baseline, self.task = BASELINES[name], task
+        self.baseline = BASELINES[name]
+        self.env = make_env(task, modalities=self.baseline.modalities)
 
     def play(self, seed: int, pairs: Sequence[Pair], on_record: OnRecord | None = None) -> list[dict]:
         records = []
@@ -82,25 +85,21 @@ class BaselinePlayer:
         return records
 
     def play_one(self, seed: int, pair: Pair) -> dict:
-        episode = StreamEpisode(self.task, pair.offset, pair.pair,
-                                self.baseline.modalities, seed=seed)
-        try:
-            first = episode.reset()
-            initial = SimState.from_vector(pair.initial_state, like=episode.env.get_state())
-            rng = np.random.default_rng([seed, pair.row])
-            policy = self.baseline.make(pair, initial, first["goal_obs"], rng)
-            obs, t, done = first["obs"], 0, pair.budget <= 0
-            while not done:
-                result = episode.step(policy(t, obs))
-                obs, t, done = result["obs"], t + 1, result["done"]
-            record = episode.wire_record()
-        finally:
-            episode.close()
+        episode = PairEpisode(self.env, pair, seed)
+        first = episode.reset()
+        initial = SimState.from_vector(pair.initial_state, like=self.env.get_state())
+        rng = np.random.default_rng([seed, pair.row])
+        policy = self.baseline.make(pair, initial, first["goal_obs"], rng)
+        obs, t, done = first["obs"], 0, pair.budget <= 0
+        while not done:
+            result = episode.step(policy(t, obs))
+            obs, t, done = result["obs"], t + 1, result["done"]
+        record = episode.wire_record()
         assert record is not None  # reset made one
         return record
 
     def close(self) -> None:
-        """Nothing to release: every episode closes its own environment."""
+        self.env.close()
 
 
 def make_player(kind: str, source: str, spec: EvaluationSpec, *, expected_content_hash: str | None = None) -> Player:
