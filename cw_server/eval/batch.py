@@ -37,12 +37,11 @@ from cw_server.eval.backends.base import Work
 from cw_server.eval.baselines import BASELINES
 from cw_server.eval.batch_spec import BatchSpec, BatchSpecError
 from cw_server.eval.evaluation import planner_settings, summarise
-from cw_server.eval.players import Player, make_player
+from cw_server.eval.players import Player, load_planned, make_player
 from cw_server.eval.progress import EtaClock
 from cw_server.eval.spec import EvaluationSpec, full_slice
 from cw_server.eval.store import JobRecord, ResultStore, Submission
-from cw_server.model.identity import ModelSummary, content_hash, identify
-from cw_server.model.kinds import load_world_model
+from cw_server.model.identity import ModelSummary, identify
 from cw_server.provenance import now
 
 
@@ -107,10 +106,7 @@ def on_execution_backend(backend: ExecutionBackend) -> Backend:
                 by_job.setdefault(unit.job, []).append(unit)
         for job, job_units in by_job.items():
             first = job_units[0]
-            loaded = load_world_model(first.source, threads=first.spec.threads)
-            if first.content_hash is not None and content_hash(loaded) != first.content_hash:
-                raise ValueError(f"checkpoint {first.source} changed: its content hash is not the planned "
-                                 f"{first.content_hash}")
+            loaded = load_planned(first.source, first.spec, first.content_hash)
             by_index = {u.index: u for u in job_units}
             results = backend.play(Work(job=job, spec=first.spec, loaded=loaded, source=Path(first.source)),
                                    list(by_index))

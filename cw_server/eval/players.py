@@ -102,6 +102,15 @@ class BaselinePlayer:
         self.env.close()
 
 
+def load_planned(source: str, spec: EvaluationSpec, expected_content_hash: str | None):
+    """The checkpoint at `source`, loaded safely for `spec`, refused unless its content hash is
+    the expected one: the file must be what was planned."""
+    loaded = load_world_model(source, threads=spec.threads)
+    if expected_content_hash is not None and content_hash(loaded) != expected_content_hash:
+        raise ValueError(f"checkpoint {source} changed: its content hash is not the planned {expected_content_hash}")
+    return loaded
+
+
 def make_player(kind: str, source: str, spec: EvaluationSpec, *, expected_content_hash: str | None = None) -> Player:
     """The player of a baseline (`source`: its name) or a checkpoint (`source`: its path,
     refused unless its content hash is the expected one: the file must be what was planned)."""
@@ -109,7 +118,4 @@ def make_player(kind: str, source: str, spec: EvaluationSpec, *, expected_conten
         return BaselinePlayer(source, spec.task)
     if kind != "checkpoint":
         raise ValueError(f"no player for submissions of kind {kind!r}")
-    loaded = load_world_model(source, threads=spec.threads)
-    if expected_content_hash is not None and content_hash(loaded) != expected_content_hash:
-        raise ValueError(f"checkpoint {source} changed: its content hash is not the planned {expected_content_hash}")
-    return CheckpointPlayer(loaded, spec)
+    return CheckpointPlayer(load_planned(source, spec, expected_content_hash), spec)
