@@ -1,7 +1,8 @@
 """Insertion jamming benchmark: do misaligned plugs jam at the expert's own pace?
 
-For each insertion task, the v1 contact recipe (reproduced here by its parameters) and
-the current one, in the same run:
+For each insertion task, the v1 contact recipe (reproduced here by its parameters), the
+v2 recipe (the current contact settings with the arm's full joint torques) and the current
+one (v3: the arm pushes with at most the task's `arm_force_limit`), in the same run:
   * aligned: plugs that start upright (no tilt in the grasp), pushed in by the expert
     with its alignment step removed: the fraction that seats (target >= 95 %);
   * misaligned: plugs left at their random tilt of more than 4 degrees, pushed in by the
@@ -54,16 +55,21 @@ class Tally:
         return f"{self.seated}/{self.episodes} ({100.0 * self.seated / max(1, self.episodes):.0f} %)"
 
 
+RECIPES = ("v1", "v2", "v3")
+
+
 def variant(task_id: str, version: str, plug_rotation_deg: float | None = None) -> InsertionTask:
-    """The registered task, or its v1 recipe; optionally with a fixed tilt range."""
+    """The registered task (v3), or its v2 or v1 recipe; optionally with a fixed tilt range."""
     task = make_task(task_id)
-    geometry, contact = task.geometry, task.contact
+    spec, geometry, contact = task.spec, task.geometry, task.contact
+    if version in ("v1", "v2"):
+        spec = replace(spec, arm_force_limit=None)
     if version == "v1":
         geometry, contact = replace(geometry, chamfer=V1_CHAMFER), V1_CONTACT
     randomisation = task.randomisation
     if plug_rotation_deg is not None:
         randomisation = replace(randomisation, plug_rotation_deg=plug_rotation_deg)
-    return InsertionTask(task.spec, geometry, randomisation, contact)
+    return InsertionTask(spec, geometry, randomisation, contact)
 
 
 def penetration(env: ContactWorldEnv) -> float:
@@ -135,12 +141,13 @@ def main() -> None:
     parser.add_argument("--misaligned", type=int, default=12, help="episodes tilted > 4 deg per task and version")
     parser.add_argument("--expert", type=int, default=20, help="noisy expert episodes per task and version")
     parser.add_argument("--tasks", nargs="+", default=list(TASKS))
+    parser.add_argument("--recipes", nargs="+", default=list(RECIPES), choices=RECIPES)
     args = parser.parse_args()
     print("| task | recipe | aligned seated | misaligned (> 4 deg) seated | tilts deg | "
           "max penetration mm | clearance per side mm | expert success |")
     print("| --- | --- | ---: | ---: | --- | ---: | ---: | ---: |")
     for task_id in args.tasks:
-        for version in ("v1", "v2"):
+        for version in args.recipes:
             start = time.perf_counter()
             r = measure(task_id, version, args.aligned, args.misaligned, args.expert)
             low, high = r["tilts"]

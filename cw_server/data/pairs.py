@@ -11,9 +11,10 @@ offset, step budget (15/30/45/60) and the held-out actions between them.
 The files (`assets/benchmark/<task>.npz`) are named by a content hash computed over the
 arrays (not the zip container), recorded in `assets/benchmark/MANIFEST.json`; the
 benchmark version `cw-bench-<BENCHMARK_MAJOR>-<hash>` is derived from all task hashes, the
-major number naming how pairs are drawn (1: up to 100 overlapping windows of about 20
-episodes per offset, goals from the live run; 2: the scheme above). The file layout is the
-same for both, so a major-1 benchmark still loads. Loading verifies the hash, and the
+major number naming a generation of the benchmark's physics and pair drawing (1: up to 100
+overlapping windows of about 20 episodes per offset, goals from the live run; 2: the
+scheme above; 3: as 2, with the insertion tasks' force-limited arm, so their pairs were
+rebuilt). The file layout is the same for all, so an older benchmark still loads. Loading verifies the hash, and the
 builder rewrites files only when asked to (`cw-server pairs build --write`).
 """
 from __future__ import annotations
@@ -35,7 +36,7 @@ BUDGETS = {12: 15, 24: 30, 36: 45, 48: 60}
 PAIRS_PER_OFFSET = 100
 PAIR_DRAW_SEED = 20260512  # documented: the start of each episode's pair, per offset (`pair_builder.draw_start`)
 EXPERT_NOISE = 0.1
-BENCHMARK_MAJOR = 2  # how pairs are drawn; part of the benchmark version
+BENCHMARK_MAJOR = 3  # the benchmark's generation (physics and pair drawing); part of its version
 BENCHMARK_DIR = ASSETS_DIR / "benchmark"
 MANIFEST_PATH = BENCHMARK_DIR / "MANIFEST.json"
 BENCHMARK_FORMAT = "contactworld-pybullet-pairs/1"

@@ -11,6 +11,10 @@ part cannot wind the target up into an unbounded force, and its position within 
 workspace box (as robosuite and the paper's simulator confine theirs): an action pushing
 past a face moves the target along the face and no further, so a planner cannot walk the
 hand away from the scene.
+
+With a `force_limit` (the insertion tasks) the arm is gravity-compensated and its joint
+torques are bounded so that the tool pushes with at most about that force
+(`cw_server.sim.force_limit`); without one the motors use the Panda's full torques.
 """
 from __future__ import annotations
 
@@ -19,7 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 from pybullet_utils.bullet_client import BulletClient
 
-from cw_server.sim.robot import FINGER_OPEN, GRIP_FORCE, Panda
+from cw_server.sim.force_limit import GravityCompensation, joint_torque_limits
+from cw_server.sim.robot import ARM_FORCES, FINGER_OPEN, GRIP_FORCE, Panda
 
 TRANSLATION_PER_UNIT = 0.01  # m
 ROTATION_PER_UNIT = 0.05  # rad
@@ -71,10 +76,13 @@ def gripper_opening(command: float) -> float:
 class CartesianController:
     """Moves a target end-effector pose by each action and drives the arm to it."""
 
-    def __init__(self, robot: Panda, workspace: Workspace | None = None, grip_force: float = GRIP_FORCE) -> None:
+    def __init__(self, robot: Panda, workspace: Workspace | None = None, grip_force: float = GRIP_FORCE,
+                 force_limit: float | None = None, gravity: float = -9.81) -> None:
         self.robot = robot
         self.workspace = workspace  # None: unconfined (a world without a task)
         self.grip_force = grip_force  # N per finger; a world setting, not part of the state
+        self.force_limit = force_limit  # N at the tool; None: the motors' full torques
+        self._gravity_compensation = None if force_limit is None else GravityCompensation(robot, gravity)
         self.client: BulletClient = robot.client
         self.target_position, self.target_orientation = robot.ee_pose()
         self.gripper_command = -1.0
@@ -108,8 +116,14 @@ class CartesianController:
             self.gripper_command = float(action[6])
         self._send()
 
+    def before_substep(self) -> None:
+        """Per physics substep: hold the force-limited arm up against gravity."""
+        if self._gravity_compensation is not None:
+            self._gravity_compensation.apply()
+
     def _send(self) -> None:
-        self.robot.command_arm(self.robot.solve_ik(self.target_position, self.target_orientation))
+        limits = ARM_FORCES if self.force_limit is None else joint_torque_limits(self.robot, self.force_limit)
+        self.robot.command_arm(self.robot.solve_ik(self.target_position, self.target_orientation), limits)
         self.robot.command_gripper(gripper_opening(self.gripper_command), self.grip_force)
 
 

@@ -105,10 +105,11 @@ class Panda:
         for _ in range(10):  # IK is iterative from the current joints: re-seed a few times
             self.reset_joints(self.solve_ik(position, orientation), finger_opening)
 
-    def command_arm(self, joint_targets: np.ndarray) -> None:
+    def command_arm(self, joint_targets: np.ndarray, torque_limits: np.ndarray = ARM_FORCES) -> None:
+        """Drive the arm joints to `joint_targets` with at most `torque_limits` Nm each."""
         self.client.setJointMotorControlArray(
             self.body, self.arm_joints, self.client.POSITION_CONTROL,
-            targetPositions=list(map(float, joint_targets)), forces=list(ARM_FORCES),
+            targetPositions=list(map(float, joint_targets)), forces=list(map(float, torque_limits)),
             positionGains=[ARM_POSITION_GAIN] * len(self.arm_joints),
         )
 

@@ -96,9 +96,10 @@ def room_boxes() -> list[Box]:
 
 class World(Generic[SceneT]):
     def __init__(self, build_scene: SceneBuilder[SceneT], physics: PhysicsConfig = DEFAULT_PHYSICS,
-                 workspace: Workspace | None = None) -> None:
+                 workspace: Workspace | None = None, force_limit: float | None = None) -> None:
         self.physics = physics
         self.workspace = workspace  # confines the controller's target (the task's box)
+        self.force_limit = force_limit  # N the arm may push with at the tool (None: unlimited)
         self.client = connect(physics)
         self._build_scene = build_scene
         self.rebuild()
@@ -115,7 +116,8 @@ class World(Generic[SceneT]):
                                     friction=0.6)
         self.robot = Panda(client, gear_force=self.physics.finger_gear_force)
         self.scene: SceneT = self._build_scene(client)
-        self.controller = CartesianController(self.robot, self.workspace)
+        self.controller = CartesianController(self.robot, self.workspace, force_limit=self.force_limit,
+                                              gravity=self.physics.gravity)
         self._tracked = self._tracked_frames()
         self.motion_reference = self.tracked_poses()
         self.pad_forces = np.zeros(len(self.robot.fingers))
@@ -158,6 +160,7 @@ class World(Generic[SceneT]):
         # read afterwards are then those of the last substep, not divided by the substeps.
         for _ in range(self.physics.substeps):
             self.scene.before_substep()
+            self.controller.before_substep()
             self.client.stepSimulation()
         self.pad_forces = self._measure_pad_forces()
 

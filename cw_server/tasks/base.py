@@ -40,6 +40,9 @@ class TaskSpec:
     # (benchmarks/RESULTS.md, "Episode physics").
     workspace: Workspace
     view: TaskView = TaskView()  # front camera framing and point-cloud crop
+    # N the arm may push with at the tool (`cw_server.sim.force_limit`); None: the motors'
+    # full torques. Set by the insertion tasks, whose misaligned plugs must jam.
+    arm_force_limit: float | None = None
 
 
 class TaskScene(Scene, ABC):

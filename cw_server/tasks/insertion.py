@@ -5,8 +5,9 @@ keeps the clearance exact), each hole with a 45-degree lead-in; the plug is a gr
 box with its prongs below it. A plug tilted in the grasp is wider than its hole and jams
 on the rim, so the robot has to align before it pushes, as the paper's insertion tasks
 demand. That holds at the expert's own pace only with the per-body contact settings of
-`InsertionContact` (solver conditioning, torsional grip, wall friction) and the shallow
-lead-in; measured in benchmarks/bench_insertion.py.
+`InsertionContact` (solver conditioning, torsional grip, wall friction), the shallow
+lead-in and, since benchmark v3, an arm that pushes with at most `ARM_FORCE_LIMIT` at the
+tool; measured in benchmarks/bench_insertion.py.
 """
 from __future__ import annotations
 
@@ -25,6 +26,12 @@ FINGERTIP_CLEARANCE = 0.0015  # m between the fingertips and the plug body's low
 SETTLE_STEPS = 3  # control steps for the fingers to close on the plug before the episode
 LEAD_IN_PLATE = 0.002  # m thickness of the boxes that form each hole's lead-in
 CONTACT_SLACK = 0.00005  # m of wall penetration a seated, centred plug may show (measured < 0.03)
+# N the arm may push with at the tool (`cw_server.sim.force_limit`). Below the 2 x 40 N
+# friction grasp's slip load (about 25-40 N with a tilted plug's couple), so a jammed plug
+# stays jammed in the grasp instead of sliding up through the pads until the walls turn it
+# upright (benchmark v2: 5 of 8 misaligned mains plugs seated, v3: none); an aligned plug
+# needs far less (RESULTS.md, "Insertion jamming v3").
+ARM_FORCE_LIMIT = 25.0
 
 
 @dataclass(frozen=True)
@@ -210,7 +217,7 @@ INSERTION_RANDOMISATION = "plug rotation +-10 deg + socket position +-0.05 m"
 def _insertion(task_id: str, paper_demos: int, geometry: InsertionGeometry) -> InsertionTask:
     spec = TaskSpec(task_id, "insertion", action_dim=6, max_episode_steps=150,
                     randomisation=INSERTION_RANDOMISATION, paper_demos=paper_demos,
-                    workspace=Workspace((0.40, -0.09, 0.0), (0.61, 0.10, 0.16)))
+                    workspace=Workspace((0.40, -0.09, 0.0), (0.61, 0.10, 0.16)), arm_force_limit=ARM_FORCE_LIMIT)
     return InsertionTask(spec, geometry)
 
 
