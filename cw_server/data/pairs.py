@@ -112,7 +112,7 @@ def content_hash(arrays: dict[str, np.ndarray]) -> str:
 
 def benchmark_version(task_hashes: dict[str, str], split: str = DEV_SPLIT) -> str:
     """`cw-bench-<major>-<hash>` for the dev split (unchanged since splits exist), with the
-    split's name before the hash for any other: `cw-bench-2-test-<hash>`."""
+    split's name before the hash for any other: `cw-bench-3-test-<hash>`."""
     digest = hashlib.sha256(json.dumps(task_hashes, sort_keys=True).encode()).hexdigest()
     infix = "" if split == DEV_SPLIT else f"{split}-"
     return f"cw-bench-{BENCHMARK_MAJOR}-{infix}{digest[:12]}"

@@ -14,7 +14,7 @@ import pytest
 from cw_client.client import Client
 from cw_client.jobs import play_scored, submit_checkpoint, wait
 from cw_server.data.pair_builder import TEST_SEED_BASE
-from cw_server.data.pairs import OFFSETS, load_pairs, read_manifest
+from cw_server.data.pairs import BENCHMARK_MAJOR, OFFSETS, load_pairs, read_manifest
 from cw_server.paths import REFERENCE_CHECKPOINT
 from cw_server.paths import REFERENCE_TASK as TASK
 from tests.live_server import LiveServer
@@ -106,7 +106,7 @@ def leaks(replies: list, secrets: tuple[set, set, set]) -> list[str]:
 
 def test_the_split_is_drawn_from_the_secret_and_records_no_seeds(split_dir):
     manifest = read_manifest(split_dir / "MANIFEST.json")
-    assert manifest["split"] == "test" and manifest["benchmark_version"].startswith("cw-bench-2-test-")
+    assert manifest["split"] == "test" and manifest["benchmark_version"].startswith(f"cw-bench-{BENCHMARK_MAJOR}-test-")
     assert manifest["pair_draw_seed"] is None and "heldout_seeds" not in manifest["tasks"][TASK]
     pairs = load_pairs(TASK, split_dir)
     assert [len(pairs.with_offset(o)) for o in OFFSETS] == [1, 1, 1, 1]

@@ -10,7 +10,7 @@ from cw_server import make_env
 from cw_server.data.demonstration import run_expert_episode
 from cw_server.data.experts.insertion import InsertionExpert
 from cw_server.env import ContactWorldEnv
-from cw_server.tasks.insertion import InsertionTask
+from cw_server.tasks.insertion import ARM_FORCE_LIMIT, InsertionTask
 from cw_server.tasks.registry import make_task
 
 INSERTION = ("insertion_usb", "insertion_peg", "insertion_power")
@@ -43,7 +43,7 @@ def test_reset_randomises_socket_position_and_plug_rotation_within_the_paper_ran
 def test_the_noisy_expert_seats_most_plugs(task_id):
     """With plugs that really jam, the demonstrations' own noise sometimes tilts a plug on
     the rim and the expert runs out of steps (measured 60-100 % per task, benchmarks/
-    RESULTS.md "Insertion jamming v2"; the collector skips such episodes). Most must seat."""
+    RESULTS.md "Insertion jamming v2" and "v3"; the collector skips such episodes). Most must seat."""
     env = make_env(task_id)
     try:
         seated = 0
@@ -56,14 +56,17 @@ def test_the_noisy_expert_seats_most_plugs(task_id):
         env.close()
 
 
-def _push_at_expert_pace(tilt_deg: float) -> tuple[bool, float]:
-    """Hold an insertion_usb plug at a fixed tilt in the grasp and let the expert, with its
-    alignment step removed, centre it and push it in at its own pace (about 1.5 mm per step,
-    backing off after a stall) for a whole episode; return whether it seated and the
-    deepest plug-into-socket penetration seen after any control step."""
-    base = make_task("insertion_usb")
+def _push_at_expert_pace(tilt_deg: float, task_id: str = "insertion_usb",
+                         arm_force_limit: float | None = ARM_FORCE_LIMIT) -> tuple[bool, float]:
+    """Hold a plug at a fixed tilt in the grasp and let the expert, with its alignment step
+    removed, centre it and push it in at its own pace (about 1.5 mm per step, backing off
+    after a stall) for a whole episode; return whether it seated and the deepest
+    plug-into-socket penetration seen after any control step. `arm_force_limit=None` is
+    benchmark v2's arm, which pushed with its motors' full torques."""
+    base = make_task(task_id)
     randomisation = replace(base.randomisation, plug_rotation_deg=0.0)
-    env = ContactWorldEnv(InsertionTask(base.spec, base.geometry, randomisation, base.contact), seed=0)
+    spec = replace(base.spec, arm_force_limit=arm_force_limit)
+    env = ContactWorldEnv(InsertionTask(spec, base.geometry, randomisation, base.contact), seed=0)
     try:
         env.reset()
         client, task, scene = env.world.client, env.task, env.scene
@@ -108,3 +111,16 @@ def test_a_seated_plug_is_centred_within_the_clearance_per_side():
         assert not scene.completed(env.world)
     finally:
         env.close()
+
+
+def test_a_mains_plug_tilted_5_degrees_jams_under_the_force_limited_arm_but_was_forced_in_by_the_stiff_one():
+    """Benchmark v3's fix of the last jamming gap: with the arm's full torques (v2) the
+    expert's push slid a tilted mains plug up through the pads until the walls turned it
+    upright and it seated; pushing with at most 25 N it stays jammed, and an aligned plug
+    still seats at the same pace."""
+    per_side = make_task("insertion_power").geometry.clearance / 2
+    tilted_seated, tilted_depth = _push_at_expert_pace(5.0, "insertion_power")
+    stiff_seated, _ = _push_at_expert_pace(5.0, "insertion_power", arm_force_limit=None)
+    aligned_seated, aligned_depth = _push_at_expert_pace(0.0, "insertion_power")
+    assert stiff_seated and not tilted_seated and aligned_seated
+    assert max(tilted_depth, aligned_depth) < per_side, (tilted_depth, aligned_depth)
