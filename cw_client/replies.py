@@ -78,6 +78,7 @@ class TaskSpecReply(TypedDict):
     action: ArraySpec
     observation: dict[str, ArraySpec]
     workspace: Workspace
+    arm_force_limit: float | None  # N the arm pushes with at most at the tool; None: unlimited
     offsets: list[OffsetEntry]
 
 

@@ -31,6 +31,7 @@ def task_rows() -> list[dict]:
             "pairs_per_offset": entry.get("pairs_per_offset"),
             "hard_pairs_per_offset": task_hard_pairs(task_id) if entry else None,
             "workspace": {"low": list(spec.workspace.low), "high": list(spec.workspace.high)},
+            "arm_force_limit": spec.arm_force_limit,
         })
     return rows
 

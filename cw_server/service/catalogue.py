@@ -99,13 +99,16 @@ class Catalogue:
                           for s in self.specs.values()]}
 
     def task_spec(self, body: dict) -> dict:
-        """The task's action, observation, workspace and offsets (with their hard pairs)."""
+        """The task's action, observation, workspace, arm force limit and offsets (with their
+        hard pairs)."""
         task = self.task(body.get("task"))
         modalities = ALL_MODALITIES if body.get("modalities") is None else check_modalities(body["modalities"])
-        workspace = self.specs[task].workspace
+        spec = self.specs[task]
+        workspace = spec.workspace
         hard = task_hard_pairs(task, self.directory)
         return {"task": task, "action": self.action_spec(task), "observation": observation_spec(tuple(modalities)),
                 "workspace": {"low": list(workspace.low), "high": list(workspace.high)},
+                "arm_force_limit": spec.arm_force_limit,
                 "offsets": [{**entry, "hard_pairs": hard[str(entry["offset"])]} for entry in self.offsets(task)]}
 
     def benchmark_info(self) -> dict:

@@ -12,6 +12,7 @@ from cw_server.data.difficulty import hard_pairs_per_offset, initial_errors, tas
 from cw_server.data.pairs import OFFSETS, load_pairs
 from cw_server.service.catalogue import Catalogue
 from cw_server.sim.state import SimState
+from cw_server.tasks.insertion import ARM_FORCE_LIMIT
 from cw_server.tasks.success import pose_errors
 
 TASK = "insertion_usb"
@@ -46,7 +47,7 @@ def test_hard_counts_per_offset(pairs):
     assert counts["12"] < counts["48"]
 
 
-def test_cw_server_tasks_and_task_spec_report_the_hard_pairs_and_the_workspace(capsys):
+def test_cw_server_tasks_and_task_spec_report_the_hard_pairs_the_workspace_and_the_force_limit(capsys):
     expected = task_hard_pairs(TASK)
     assert cw_server(["tasks", "--json"]) == 0
     row = next(r for r in json.loads(capsys.readouterr().out) if r["task"] == TASK)
@@ -55,3 +56,5 @@ def test_cw_server_tasks_and_task_spec_report_the_hard_pairs_and_the_workspace(c
     assert [(o["offset"], o["hard_pairs"]) for o in spec["offsets"]] == [(o, expected[str(o)]) for o in OFFSETS]
     assert spec["workspace"] == row["workspace"] and len(spec["workspace"]["low"]) == 3
     assert all(lo < hi for lo, hi in zip(spec["workspace"]["low"], spec["workspace"]["high"], strict=True))
+    assert spec["arm_force_limit"] == row["arm_force_limit"] == ARM_FORCE_LIMIT
+    assert Catalogue().task_spec({"task": "screwing_nut"})["arm_force_limit"] is None
