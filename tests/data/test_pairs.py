@@ -167,7 +167,7 @@ def test_the_build_does_not_depend_on_the_worker_count(small_benchmark):
 def test_built_pairs_take_one_start_per_episode_and_none_solved_at_step_0(small_benchmark):
     serial, _, directory, manifest = small_benchmark
     pairs = load_pairs(SMALL_TASK, directory)
-    assert manifest["benchmark_version"].startswith(f"cw-bench-{BENCHMARK_MAJOR}-") and BENCHMARK_MAJOR == 2
+    assert manifest["benchmark_version"].startswith(f"cw-bench-{BENCHMARK_MAJOR}-") and BENCHMARK_MAJOR == 3
     assert sorted(manifest["tasks"]) == [SMALL_TASK], "a manifest of another major version is replaced whole"
     env = make_env(SMALL_TASK)
     try:
