@@ -47,9 +47,9 @@ class GravityCompensation:
     def __init__(self, robot: Panda, gravity: float) -> None:
         self.robot = robot
         client = robot.client
-        links = range(client.getNumJoints(robot.body))
-        self._links = [link for link in links if client.getDynamicsInfo(robot.body, link)[0] > 0]
-        self._lift = [(0.0, 0.0, -gravity * client.getDynamicsInfo(robot.body, link)[0]) for link in self._links]
+        masses = {link: client.getDynamicsInfo(robot.body, link)[0] for link in range(client.getNumJoints(robot.body))}
+        self._links = [link for link, mass in masses.items() if mass > 0]
+        self._lift = [(0.0, 0.0, -gravity * masses[link]) for link in self._links]
 
     def apply(self) -> None:
         client, body = self.robot.client, self.robot.body
