@@ -27,7 +27,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from cw_client.protocol import pack, request, unpack  # noqa: E402
+from cw_client.shared.protocol import pack, request, unpack  # noqa: E402
 from cw_server.model.onnx.format import ENCODER, PREDICTOR  # noqa: E402
 from cw_server.service.launcher import ServerProcess  # noqa: E402
 from tests.model import onnx_graphs  # noqa: E402

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from cw_client.modalities import FRONT, MODALITY_SPECS, POINTCLOUD
+from cw_client.shared.modalities import FRONT, MODALITY_SPECS, POINTCLOUD
 from cw_server import make_env
 from cw_server.cli.train import model_config
 from cw_server.model.config import ModelConfig, paper_combinations

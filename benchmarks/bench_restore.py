@@ -20,7 +20,7 @@ import argparse
 
 import numpy as np
 
-from cw_client.modalities import tactile_force_field_key
+from cw_client.shared.modalities import tactile_force_field_key
 from cw_server import make_env
 from cw_server.data.demonstration import run_expert_episode
 from cw_server.sim.frames import to_frame

@@ -52,8 +52,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from cw_client.client import Client
 from cw_client.keys import client_key_pair, server_public_key
-from cw_client.modalities import ALL_MODALITIES, POINTCLOUD, tactile_force_field_key
-from cw_client.protocol import pack, reply_ok, unpack
+from cw_client.shared.modalities import ALL_MODALITIES, POINTCLOUD, tactile_force_field_key
+from cw_client.shared.protocol import pack, reply_ok, unpack
 from cw_server.eval.stream import StreamEpisode
 from cw_server.service.key_files import write_key_pair
 from cw_server.service.launcher import ServerProcess

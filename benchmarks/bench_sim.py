@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from cw_client.modalities import (
+from cw_client.shared.modalities import (
     ALL_MODALITIES,
     FRONT,
     POINTCLOUD,

@@ -30,7 +30,7 @@ import time
 
 import numpy as np
 
-from cw_client.modalities import FINGERS, tactile_force_field_key
+from cw_client.shared.modalities import FINGERS, tactile_force_field_key
 from cw_server import make_env
 from cw_server.data.demonstration import expert_until_gripped
 from cw_server.sim.frames import frame_pose, rotation_matrix

@@ -24,7 +24,7 @@ import sys
 from collections.abc import Iterable
 from pathlib import Path
 
-from cw_client.intervals import episode_bootstrap
+from cw_client.shared.intervals import episode_bootstrap
 from cw_server.leaderboard.entries import Entry
 from cw_server.leaderboard.store_entries import load_store
 

@@ -14,8 +14,8 @@ import sys
 from cw_client import __version__
 from cw_client.cli_commands import cancel, fetch, play, publish, results, settings, status, submit, tasks
 from cw_client.cli_commands.common import connection_arguments
-from cw_client.cli_commands.dispatch import Command, build_parser, run
-from cw_client.modalities import MODALITY_SPECS
+from cw_client.shared.dispatch import Command, build_parser, run
+from cw_client.shared.modalities import MODALITY_SPECS
 
 
 def _modalities_arguments(parser: argparse.ArgumentParser) -> None:

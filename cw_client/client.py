@@ -5,7 +5,7 @@ Lazy Pirate (the ZeroMQ guide's reliable request-reply): every request waits at 
 socket that lost its reply can never send again, and the request is sent again with the
 **same id**. The server caches replies by id, so a retried `step` is not taken twice and a
 retried `open` opens no second session. After `retries` retries the call raises
-DeadlineExceeded. Every `ok: false` reply is raised as its typed exception (errors.py).
+DeadlineExceeded. Every `ok: false` reply is raised as its typed exception (shared/errors.py).
 
 With `server_key` and `client_key` the connection is CURVE-encrypted and authenticated
 (docs/protocol.md, "Security"): the server admits only clients whose public key it knows,
@@ -29,9 +29,7 @@ from typing import Any, cast
 import numpy as np
 import zmq
 
-from cw_client.errors import DeadlineExceeded, InvalidArgument, error_from_wire
 from cw_client.keys import client_key_pair, make_curve_client, server_public_key
-from cw_client.protocol import PROTOCOL_VERSION, pack, request, unpack
 from cw_client.replies import (
     BenchmarkInfoReply,
     CancelReply,
@@ -54,6 +52,8 @@ from cw_client.replies import (
     UploadChunkReply,
 )
 from cw_client.settings import Settings, load_settings
+from cw_client.shared.errors import DeadlineExceeded, InvalidArgument, error_from_wire
+from cw_client.shared.protocol import PROTOCOL_VERSION, pack, request, unpack
 
 ServerKey = str | bytes | os.PathLike
 ClientKey = str | os.PathLike | tuple[bytes, bytes]

@@ -5,8 +5,8 @@ scored action-stream run (`play_scored`) is recorded by the server: it fixes the
 hides the errors until each episode is over, computes the metrics with the same code as a
 checkpoint job and stores the run as a job (kind "stream") that `results` lists beside
 checkpoint jobs. `play_benchmark` plays practice sessions and scores their records here,
-with the same `cw_client.metrics` function: for development, never for a leaderboard. Its
-summary's kind is "stream" too (cw_client.vocabulary), so whatever reads a summary knows
+with the same `cw_client.shared.metrics` function: for development, never for a leaderboard. Its
+summary's kind is "stream" too (cw_client.shared.vocabulary), so whatever reads a summary knows
 it; the `policy` it names, and no `job`, tell a practice run from a recorded one.
 """
 from __future__ import annotations
@@ -22,12 +22,12 @@ from typing import Any
 import numpy as np
 
 import cw_client
-from cw_client.checkpoint_archive import canonical_tar, folder_members
 from cw_client.client import Client
-from cw_client.errors import Cancelled, DeadlineExceeded, InvalidArgument, NotFound
-from cw_client.metrics import summarise_episodes
 from cw_client.replies import BenchmarkInfoReply, JobStatusReply
-from cw_client.vocabulary import SubmissionKind
+from cw_client.shared.checkpoint_archive import upload_bytes
+from cw_client.shared.errors import Cancelled, DeadlineExceeded, InvalidArgument, NotFound
+from cw_client.shared.metrics import summarise_episodes
+from cw_client.shared.vocabulary import SubmissionKind
 
 Policy = Callable[[dict, dict], Any]
 
@@ -49,16 +49,6 @@ class JobFailed(Exception):
 # --- checkpoint jobs -------------------------------------------------------------------
 
 
-def checkpoint_archive(path: str | Path) -> bytes:
-    """The bytes to upload for PATH: a checkpoint folder as its canonical archive
-    (`cw_client.checkpoint_archive`, so the sha256 is the one the server's results report),
-    or an existing archive file as it is."""
-    path = Path(path)
-    if path.is_file():
-        return path.read_bytes()
-    return canonical_tar(folder_members(path))
-
-
 def upload(client: Client, data: bytes) -> str:
     """Upload DATA in chunks of the size the server asks for; returns the upload id."""
     began = client.upload_begin(len(data), hashlib.sha256(data).hexdigest())
@@ -72,7 +62,7 @@ def submit_checkpoint(client: Client, path: str | Path, task: str, *, pairs_per_
                       offsets: list[int] | None = None, seeds: list[int] | None = None, name: str | None = None,
                       rollout_precision: str | None = None) -> str:
     """Upload the checkpoint at PATH and queue its evaluation on TASK; returns the job id."""
-    upload_id = upload(client, checkpoint_archive(path))
+    upload_id = upload(client, upload_bytes(path))
     return client.submit(upload_id, task, pairs_per_offset=pairs_per_offset, offsets=offsets, seeds=seeds,
                          name=name, rollout_precision=rollout_precision)["job"]
 

@@ -24,8 +24,8 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any, Literal
 
 from cw_client.client import Client
-from cw_client.errors import FailedPrecondition, InvalidArgument, ProtocolError
 from cw_client.replies import ArraySpec, Observation, OpenReply
+from cw_client.shared.errors import FailedPrecondition, InvalidArgument, ProtocolError
 from cw_client.spaces import Box, Dict, box_from_spec, dict_from_spec
 
 if TYPE_CHECKING:

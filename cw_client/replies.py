@@ -41,7 +41,7 @@ class HelloReply(TypedDict):
     server_version: str
     protocol: str
     benchmark: str
-    split: str  # the split runs and jobs are scored on (cw_client.vocabulary.Split: "dev", or a private "test")
+    split: str  # the split runs and jobs are scored on (cw_client.shared.vocabulary.Split: "dev", or a private "test")
     ops: list[str]
     user: str | None
     admin: bool
@@ -229,7 +229,7 @@ class ResultEntry(TypedDict):
 
     job: str
     name: str
-    kind: str  # cw_client.vocabulary.SubmissionKind: "checkpoint" | "baseline" | "stream"
+    kind: str  # cw_client.shared.vocabulary.SubmissionKind: "checkpoint" | "baseline" | "stream"
     owner: str | None
     published: bool
     task: str

@@ -22,7 +22,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from pathlib import Path
 
-from cw_client.protocol import DEFAULT_ADDRESS
+from cw_client.shared.protocol import DEFAULT_ADDRESS
 
 DEFAULT_CONFIG = Path("~/.config/cw/config.toml")
 FIELDS = {"server": "CW_SERVER", "key": "CW_KEY", "server_key": "CW_SERVER_KEY"}

@@ -18,7 +18,7 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from cw_client.modalities import ACTION_SPEC, MODALITY_SPECS
+from cw_client.shared.modalities import ACTION_SPEC, MODALITY_SPECS
 from cw_server.sim.controller import validate_action
 from cw_server.sim.faults import detect_fault
 from cw_server.sim.observations import ObservationSuite
@@ -56,7 +56,7 @@ class ContactWorldEnv(gymnasium.Env):
 
         Args:
             task: the task (shared, immutable).
-            modalities: observation keys (`cw_client.modalities`); none: state only.
+            modalities: observation keys (`cw_client.shared.modalities`); none: state only.
             seed: the first reset's seed, when that reset names none.
             physics: the solver recipe (the benchmark's by default).
         """

@@ -8,14 +8,14 @@ it, or in one call (`module:id` imports the module first),
 is `make_env("insertion_usb", modalities=...)` behind Gymnasium's usual wrappers. Gymnasium
 1.x has no plugin entry points any more, so an import is how a package's ids get
 registered. Without `modalities` the environment observes what a server session does
-(`cw_client.modalities.DEFAULT_MODALITIES`); the task's own step limit truncates episodes,
+(`cw_client.shared.modalities.DEFAULT_MODALITIES`); the task's own step limit truncates episodes,
 so no TimeLimit is added.
 """
 from __future__ import annotations
 
 import gymnasium
 
-from cw_client.modalities import DEFAULT_MODALITIES
+from cw_client.shared.modalities import DEFAULT_MODALITIES
 from cw_server.tasks.registry import TASKS
 
 NAMESPACE = "ContactWorld"

@@ -59,7 +59,7 @@ print(f"cw-server tasks: benchmark facts for all {len(rows)} tasks")
 
 "$bin/python" -c '
 import numpy as np
-from cw_client.modalities import ALL_MODALITIES
+from cw_client.shared.modalities import ALL_MODALITIES
 from cw_server.env import make_env
 env = make_env("insertion_usb", ALL_MODALITIES, seed=0)  # every asset: URDF, meshes, Taxim table
 obs, info = env.reset(seed=0)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from cw_client.client import Client
-from cw_client.modalities import FINGERS, POINTCLOUD, tactile_depth_key, tactile_force_field_key, tactile_rgb_key
+from cw_client.shared.modalities import FINGERS, POINTCLOUD, tactile_depth_key, tactile_force_field_key, tactile_rgb_key
 from cw_server import make_env
 
 TASK = "insertion_usb"

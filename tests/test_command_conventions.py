@@ -1,4 +1,4 @@
-"""One convention across `cw` and `cw-server` (cw_client/cli_commands/arguments.py): the
+"""One convention across `cw` and `cw-server` (cw_client/shared/arguments.py): the
 checkpoint is positional everywhere with `--checkpoint` kept, `--task`/`--tasks` are one option
 where a command takes several tasks, training is `cw-server train` (with `cw-train` kept), and
 comma-separated integers have one parser."""
@@ -11,8 +11,8 @@ import pytest
 
 from cw_client import __version__
 from cw_client import cli as cw
-from cw_client.cli_commands.arguments import int_list
-from cw_client.cli_commands.dispatch import build_parser
+from cw_client.shared.arguments import int_list
+from cw_client.shared.dispatch import build_parser
 from cw_server.cli import main as cw_server
 from cw_server.cli import train
 from cw_server.paths import REFERENCE_CHECKPOINT

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 from PIL import Image
 
-from cw_client.modalities import ALL_MODALITIES
+from cw_client.shared.modalities import ALL_MODALITIES
 from cw_server.cli.main import main
 
 

@@ -6,7 +6,7 @@ import hashlib
 
 import pytest
 
-from cw_client.checkpoint_archive import canonical_tar, folder_members
+from cw_client.shared.checkpoint_archive import canonical_tar, folder_members
 from cw_server.cli.main import main
 from cw_server.service.config import ServerConfig
 from cw_server.tasks.registry import TASKS

@@ -10,10 +10,10 @@ from collections.abc import Callable
 import zmq
 
 from cw_client import __version__
-from cw_client.cli_commands.dispatch import Command
 from cw_client.client import Client
-from cw_client.errors import ProtocolError
 from cw_client.jobs import JobFailed
+from cw_client.shared.dispatch import Command
+from cw_client.shared.errors import ProtocolError
 
 EXIT_ERROR = 2
 PROBE_S = 3.0  # the first reply must come this soon, or nothing is listening at the address

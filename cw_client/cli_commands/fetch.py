@@ -10,12 +10,12 @@ import argparse
 import json
 from pathlib import Path
 
-from cw_client.atomic import atomic_write
 from cw_client.cli_commands.common import server_command
 from cw_client.client import Client
-from cw_client.jsonfile import write_json
-from cw_client.metrics import table
-from cw_client.vocabulary import Split
+from cw_client.shared.atomic import atomic_write
+from cw_client.shared.jsonfile import write_json
+from cw_client.shared.metrics import table
+from cw_client.shared.vocabulary import Split
 
 SUMMARY_FILE = "metrics_summary.json"
 RECORDS_FILE = "records.jsonl"

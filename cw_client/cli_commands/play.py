@@ -11,12 +11,12 @@ from pathlib import Path
 
 import numpy as np
 
-from cw_client.cli_commands.arguments import int_list
 from cw_client.cli_commands.common import positive_int, server_command
 from cw_client.client import Client
 from cw_client.jobs import Policy, play_benchmark, play_scored
-from cw_client.jsonfile import write_json
-from cw_client.metrics import table
+from cw_client.shared.arguments import int_list
+from cw_client.shared.jsonfile import write_json
+from cw_client.shared.metrics import table
 
 
 def zero_policy(shape: tuple[int, ...], seed: int) -> Policy:

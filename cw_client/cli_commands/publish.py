@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 
 from cw_client.cli_commands.common import server_command
-from cw_client.cli_commands.dispatch import Command
 from cw_client.client import Client
+from cw_client.shared.dispatch import Command
 
 
 def _arguments(parser: argparse.ArgumentParser) -> None:

@@ -1,5 +1,5 @@
 """`cw results`: the leaderboards of the server's results store, one per comparable slice
-(split, benchmark version, task, offsets and pairs; cw_client.leaderboard): full-split
+(split, benchmark version, task, offsets and pairs; cw_client.shared.leaderboard): full-split
 boards first, partial slices listed apart. `--json` and `--csv` export the same boards.
 
 Without `--split` it shows the split the server scores on, as its `hello` announces it: a
@@ -9,9 +9,9 @@ from __future__ import annotations
 import argparse
 import json
 
-from cw_client import leaderboard
 from cw_client.cli_commands.common import server_command
 from cw_client.client import Client
+from cw_client.shared import leaderboard
 
 
 def _arguments(parser: argparse.ArgumentParser) -> None:

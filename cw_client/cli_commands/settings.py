@@ -7,8 +7,8 @@ from __future__ import annotations
 import argparse
 
 from cw_client.cli_commands.common import connection_arguments, fail
-from cw_client.cli_commands.dispatch import Command
 from cw_client.settings import config_path, load_settings, settings_text
+from cw_client.shared.dispatch import Command
 
 
 def _arguments(parser: argparse.ArgumentParser) -> None:

@@ -6,19 +6,11 @@ import argparse
 from cw_client.cli_commands.common import server_command
 from cw_client.client import Client
 from cw_client.replies import JobStatusReply, Progress
+from cw_client.shared.progress import format_eta
 
 
 def _arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("job", help="job id, as `cw submit` printed it")
-
-
-def format_eta(seconds: float | None) -> str:
-    """'ETA 3m05s' ('ETA -' before the first episode of this run was timed)."""
-    if seconds is None:
-        return "ETA -"
-    hours, rest = divmod(int(round(seconds)), 3600)
-    minutes, seconds = divmod(rest, 60)
-    return f"ETA {hours}h{minutes:02d}m" if hours else f"ETA {minutes}m{seconds:02d}s"
 
 
 def progress_text(progress: Progress) -> str:

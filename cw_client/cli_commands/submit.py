@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import argparse
 
-from cw_client.cli_commands.arguments import add_checkpoint, int_list
 from cw_client.cli_commands.common import positive_float, positive_int, server_command
 from cw_client.cli_commands.status import progress_text
 from cw_client.client import Client
 from cw_client.jobs import submit_checkpoint, wait
-from cw_client.metrics import table
 from cw_client.replies import JobStatusReply
+from cw_client.shared.arguments import add_checkpoint, int_list
+from cw_client.shared.metrics import table
 
 
 def _arguments(parser: argparse.ArgumentParser) -> None:

@@ -36,7 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from cw_client import leaderboard
+    from cw_client.shared import leaderboard
     from cw_server.eval.backends import make_backend
     from cw_server.eval.backends.base import BackendUnavailable, ChunkFailed
     from cw_server.eval.batch import on_execution_backend, run_batch, run_local  # torch: only when scoring

@@ -14,14 +14,14 @@ import sys
 import tempfile
 from pathlib import Path
 
-from cw_client.cli_commands.arguments import add_checkpoint
 from cw_client.client import Client
-from cw_client.errors import ProtocolError
 from cw_client.jobs import JobFailed, submit_checkpoint, wait
-from cw_client.jsonfile import write_json
-from cw_client.metrics import table
 from cw_client.replies import JobStatusReply
 from cw_client.settings import Settings
+from cw_client.shared.arguments import add_checkpoint
+from cw_client.shared.errors import ProtocolError
+from cw_client.shared.jsonfile import write_json
+from cw_client.shared.metrics import table
 from cw_server.paths import REFERENCE_CHECKPOINT, REFERENCE_TASK
 from cw_server.service.launcher import ServerProcess
 

@@ -12,9 +12,9 @@ import json
 import sys
 from pathlib import Path
 
-from cw_client.cli_commands.arguments import add_checkpoint, int_list
-from cw_client.cli_commands.status import format_eta
-from cw_client.metrics import table
+from cw_client.shared.arguments import add_checkpoint, int_list
+from cw_client.shared.metrics import table
+from cw_client.shared.progress import format_eta
 from cw_server.data.pairs import OFFSETS, PAIR_SLICES, PAPER_SLICE
 from cw_server.eval.spec import EvaluationSpec
 from cw_server.planning.precision import ROLLOUT_PRECISIONS

@@ -5,7 +5,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from cw_client.cli_commands.arguments import add_checkpoint
+from cw_client.shared.arguments import add_checkpoint
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -10,7 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from cw_client.vocabulary import Split
+from cw_client.shared.vocabulary import Split
 
 DEFAULT_STATE_DIR = Path("cw_state")  # `cw-server serve`'s default
 

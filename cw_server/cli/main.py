@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 
 from cw_client import __version__
-from cw_client.cli_commands.dispatch import Command, build_parser, run
+from cw_client.shared.dispatch import Command, build_parser, run
 from cw_server.cli import (
     batch,
     collect,

@@ -29,8 +29,8 @@ import sys
 import time
 from pathlib import Path
 
-from cw_client.cli_commands.arguments import add_tasks
-from cw_client.vocabulary import SPLITS, Split
+from cw_client.shared.arguments import add_tasks
+from cw_client.shared.vocabulary import SPLITS, Split
 from cw_server.data.pair_builder import CONTACT_TRIES, DEV_DRAW, PairBuildError, PairDraw, TaskDraw, build_pairs
 from cw_server.data.pair_journal import CandidateJournal
 from cw_server.data.pairs import (

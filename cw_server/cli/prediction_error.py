@@ -12,7 +12,7 @@ import json
 import sys
 from pathlib import Path
 
-from cw_client.cli_commands.arguments import add_checkpoint
+from cw_client.shared.arguments import add_checkpoint
 from cw_server.data.dataset import load_dataset
 
 

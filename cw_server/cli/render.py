@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from cw_client.modalities import ALL_MODALITIES, tactile_force_field_key
+from cw_client.shared.modalities import ALL_MODALITIES, tactile_force_field_key
 from cw_server.data.demonstration import run_expert_episode
 from cw_server.data.pairs import EXPERT_NOISE
 from cw_server.env import make_env

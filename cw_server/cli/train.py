@@ -11,8 +11,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from cw_client.cli_commands.arguments import int_list
-from cw_client.modalities import MODALITY_SPECS, validate_modalities
+from cw_client.shared.arguments import int_list
+from cw_client.shared.modalities import MODALITY_SPECS, validate_modalities
 from cw_server.model.config import (
     FUSIONS,
     PLAN_COSTS,

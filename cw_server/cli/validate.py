@@ -15,7 +15,7 @@ import argparse
 import tempfile
 from pathlib import Path
 
-from cw_client.cli_commands.arguments import add_checkpoint
+from cw_client.shared.arguments import add_checkpoint
 from cw_server.planning.precision import ROLLOUT_PRECISIONS
 from cw_server.tasks.registry import TASKS
 
@@ -35,8 +35,8 @@ def _mib(size: int) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from cw_client.errors import InvalidArgument
-    from cw_client.jobs import checkpoint_archive
+    from cw_client.shared.checkpoint_archive import upload_bytes
+    from cw_client.shared.errors import InvalidArgument
     from cw_server.service.config import ServerConfig
     from cw_server.service.workers import check_checkpoint, check_fit
 
@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_REFUSED
 
     try:
-        data = checkpoint_archive(args.checkpoint)  # what `cw submit` uploads for this path
+        data = upload_bytes(args.checkpoint)  # what `cw submit` uploads for this path
     except OSError as error:
         return refused(str(error))
     limit = ServerConfig().max_upload_bytes

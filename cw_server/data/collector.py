@@ -20,8 +20,8 @@ from typing import TextIO
 
 import numpy as np
 
-from cw_client.atomic import atomic_write
-from cw_client.modalities import ALL_MODALITIES, validate_modalities
+from cw_client.shared.atomic import atomic_write
+from cw_client.shared.modalities import ALL_MODALITIES, validate_modalities
 from cw_server import provenance
 from cw_server.data.dataset import (
     MANIFEST_NAME,
@@ -89,7 +89,7 @@ def benchmark_version() -> str | None:
 
 
 def write_manifest(path: Path, manifest: dict) -> None:
-    """Atomically replace PATH/manifest.json (`cw_client.atomic`)."""
+    """Atomically replace PATH/manifest.json (`cw_client.shared.atomic`)."""
     atomic_write(path / MANIFEST_NAME, (json.dumps(manifest, indent=1) + "\n").encode("utf-8"))
 
 

@@ -28,7 +28,7 @@ import numcodecs
 import numpy as np
 import zarr
 
-from cw_client.modalities import MODALITY_SPECS
+from cw_client.shared.modalities import MODALITY_SPECS
 
 MANIFEST_NAME = "manifest.json"
 DATA_GROUP = "data"

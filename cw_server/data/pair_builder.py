@@ -52,7 +52,7 @@ from typing import Protocol, cast
 
 import numpy as np
 
-from cw_client.vocabulary import Split
+from cw_client.shared.vocabulary import Split
 from cw_server.data.demonstration import ExpertEpisode, run_expert_episode
 from cw_server.data.difficulty import contact_pairs_per_offset, reach_solves
 from cw_server.data.pairs import (

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cw_client.atomic import atomic_write
+from cw_client.shared.atomic import atomic_write
 from cw_server.data.pair_builder import CandidateEpisode, ContactSearch, PairCandidate, PairDraw
 from cw_server.data.pairs import BENCHMARK_MAJOR
 

@@ -43,8 +43,8 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
-from cw_client.atomic import atomic_write
-from cw_client.vocabulary import Split
+from cw_client.shared.atomic import atomic_write
+from cw_client.shared.vocabulary import Split
 from cw_server.paths import ASSETS_DIR, INSTALL_HINT, MissingAssetError, require
 from cw_server.sim.state import SimState
 

@@ -7,7 +7,7 @@ are drawn from held-out episodes). A seed whose expert episode does not complete
 skipped (and recorded as such); the next seed follows.
 
 These are *partitions*, not splits: "split" is the benchmark pairs' word (dev/test,
-cw_client.vocabulary). A dataset manifest still records its partition under the key
+cw_client.shared.vocabulary). A dataset manifest still records its partition under the key
 "split", as every manifest written before did.
 """
 from __future__ import annotations

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cw_client.modalities import POINTCLOUD
+from cw_client.shared.modalities import POINTCLOUD
 from cw_server.data.difficulty import reach_action
 from cw_server.data.pairs import Pair
 from cw_server.sim.controller import TRANSLATION_PER_UNIT

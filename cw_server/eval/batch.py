@@ -7,7 +7,7 @@ so running the same spec again resumes: jobs whose summary is stored are skipped
 every unit (a planner seed and a lockstep batch of pairs, EvaluationSpec.chunks) whose
 episodes are all in the store already. Each finished unit is committed in one transaction
 as it ends, so a SIGKILL loses at most the units in flight and duplicates nothing; a job's
-summary is computed from its stored episodes (cw_client.metrics, as for every job) once
+summary is computed from its stored episodes (cw_client.shared.metrics, as for every job) once
 the last one is in.
 
 Execution goes through one function, `run_local` (every unit in this process, in order), or
@@ -29,9 +29,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
 
-from cw_client import leaderboard
-from cw_client.cli_commands.status import format_eta
-from cw_client.vocabulary import SubmissionKind
+from cw_client.shared import leaderboard
+from cw_client.shared.progress import format_eta
+from cw_client.shared.vocabulary import SubmissionKind
 from cw_server.data.pairs import Pair
 from cw_server.eval.backends.base import Backend as ExecutionBackend
 from cw_server.eval.backends.base import Work
@@ -242,7 +242,7 @@ class _Driver:
 def run_batch(batch: BatchSpec, store: ResultStore, *, backend: Backend = run_local,
               out: TextIO | None = None) -> list[dict]:
     """Score the batch into `store` (resuming what is there) and return the boards of its
-    tasks and split (cw_client.leaderboard), every entry of the store on them included.
+    tasks and split (cw_client.shared.leaderboard), every entry of the store on them included.
     Progress goes to `out`, by default to whatever sys.stderr is when it runs."""
     out = out or sys.stderr
     jobs = {job.record.id: job for job in plan(batch)}

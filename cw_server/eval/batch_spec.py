@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from cw_client.vocabulary import SPLITS, Split
+from cw_client.shared.vocabulary import SPLITS, Split
 from cw_server.data.pairs import (
     BENCHMARK_DIR,
     MANIFEST_PATH,

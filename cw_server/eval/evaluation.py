@@ -4,7 +4,7 @@ The checkpoint is loaded in the safe format (no submitted code runs; the referen
 an ONNX checkpoint of any architecture, cw_server.model.kinds), environments are
 made with exactly the modalities the model consumes, and the selected pairs are played
 closed-loop with the CEM planner, once per planner seed. The result is the standard
-metrics summary (cw_client.metrics) plus provenance, so a checkpoint job and an
+metrics summary (cw_client.shared.metrics) plus provenance, so a checkpoint job and an
 action-stream run are scored by the same code.
 
 Where the episodes are played is the backend's business (cw_server.eval.backends: in
@@ -35,8 +35,8 @@ from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 
-from cw_client.metrics import summarise_episodes
-from cw_client.vocabulary import SubmissionKind
+from cw_client.shared.metrics import summarise_episodes
+from cw_client.shared.vocabulary import SubmissionKind
 from cw_server.eval.backends.base import Backend, EpisodeKey, Work, episode_key
 from cw_server.eval.backends.local import LocalBackend
 from cw_server.eval.job_folder import JobFolder
@@ -136,7 +136,7 @@ def planner_settings(spec: EvaluationSpec) -> dict:
 
 def summarise(records: list[dict], spec: EvaluationSpec, *, submission: dict, planner: dict, started: str,
               seconds: float, checkpoint_sha256: str | None = None) -> dict:
-    """The metrics summary of `records` played on `spec` (cw_client.metrics, the code every
+    """The metrics summary of `records` played on `spec` (cw_client.shared.metrics, the code every
     kind of submission is scored with) with what was played, on which split, how, and provenance."""
     selected = spec.pairs()
     summary = summarise_episodes(

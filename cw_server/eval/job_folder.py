@@ -14,7 +14,7 @@ every kind of run alike:
 - metrics_summary.json: the summary, written last: a run with one is finished;
 - log.txt: the evaluation process's output; .lock: held by the process writing the job.
 
-JSON files are written whole (`cw_client.atomic`); a progress file that is missing or
+JSON files are written whole (`cw_client.shared.atomic`); a progress file that is missing or
 unreadable reads as nothing done, since progress is advisory and a status reply must not fail.
 """
 from __future__ import annotations
@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
-from cw_client.jsonfile import write_json
+from cw_client.shared.jsonfile import write_json
 from cw_server.eval.progress import Progress
 from cw_server.eval.summary import append_rows, cut_torn_tail, read_episodes
 

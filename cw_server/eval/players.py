@@ -17,7 +17,7 @@ from typing import Protocol, cast
 
 import numpy as np
 
-from cw_client.vocabulary import SubmissionKind
+from cw_client.shared.vocabulary import SubmissionKind
 from cw_server.data.pairs import Pair
 from cw_server.env import make_env
 from cw_server.eval.baselines import BASELINES

@@ -19,7 +19,7 @@ started hard (`cw_server.tasks.success`: an initial error above twice its tolera
 `cw_server.data.difficulty`; nil for a pair file without the label), and `episode`
 names the held-out episode the pair was drawn from (an index among the task's episodes,
 not its seed), so that intervals can resample episodes, whose pairs at different offsets
-are correlated (`cw_client.intervals`). `sim_fault` is nil unless a simulator fault ended
+are correlated (`cw_client.shared.intervals`). `sim_fault` is nil unless a simulator fault ended
 the episode (then it is a failure, and says what happened). This module needs no torch: session workers import it.
 """
 from __future__ import annotations

@@ -5,7 +5,7 @@ owner, the checkpoint's content hash, a summary of its config and the ablation f
 declares, if any), jobs (how it was
 scored: task, split, benchmark version, offsets, pairs, planner settings, seeds), one row
 per episode keyed by (job, offset, pair, seed), and the summaries computed from them
-(cw_client.metrics, the same code for every kind of submission).
+(cw_client.shared.metrics, the same code for every kind of submission).
 
 Why this shape:
 * one row per episode under a UNIQUE key, written in one transaction per finished chunk:
@@ -21,7 +21,7 @@ Why this shape:
 Schema version 2 added `submissions.family`; a version 1 file is upgraded in place when
 opened (the column is added, NULL for what it held).
 
-Submission kinds and splits are cw_client.vocabulary's: the kind column's CHECK is made
+Submission kinds and splits are cw_client.shared.vocabulary's: the kind column's CHECK is made
 from `SUBMISSION_KINDS`, so the store refuses exactly the kinds nobody else knows.
 
 Stdlib only (sqlite3, json, and cw_client's `slice_id` and vocabulary, stdlib too): the
@@ -37,8 +37,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from cw_client.leaderboard import slice_id
-from cw_client.vocabulary import SUBMISSION_KINDS, Split
+from cw_client.shared.leaderboard import slice_id
+from cw_client.shared.vocabulary import SUBMISSION_KINDS, Split
 from cw_server.data.pairs import PAPER_SLICE  # the shipped pairs' slice: what summaries without one played
 
 STORE_FILE = "results.sqlite"

@@ -17,7 +17,7 @@ Two kinds of session play pairs:
   current one has been stepped and is not over (a failed attempt cannot be erased); a step
   says only `done` until the episode has ended, then its errors and success. Each finished
   episode is appended to the run's job folder, and after the last one the metrics summary
-  is written there with the same code as a checkpoint job (`summary`, `cw_client.metrics`).
+  is written there with the same code as a checkpoint job (`summary`, `cw_client.shared.metrics`).
 
 No torch here: a session worker never imports it (tests/service/test_scored_runs.py).
 """
@@ -26,7 +26,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from cw_client.metrics import summarise_episodes
+from cw_client.shared.metrics import summarise_episodes
 from cw_server.data.pairs import BENCHMARK_DIR, Pair, TaskPairs, goal_observation, load_pairs, restore_pair
 from cw_server.env import make_env
 from cw_server.eval.job_folder import JobFolder

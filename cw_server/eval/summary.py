@@ -4,7 +4,7 @@
 Checkpoint jobs (evaluation.py) and server-recorded action-stream runs (stream.py) write
 their results through these functions into the same folder layout (`job_folder`), so a
 stored run of either kind is read, listed and ranked alike. The summary itself is
-`cw_client.metrics.summarise_episodes`, the one metrics function. Torch-free: session
+`cw_client.shared.metrics.summarise_episodes`, the one metrics function. Torch-free: session
 workers write scored runs.
 """
 from __future__ import annotations
@@ -13,7 +13,7 @@ import json
 import os
 from pathlib import Path
 
-from cw_client.atomic import append_to
+from cw_client.shared.atomic import append_to
 from cw_server.data.pairs import BENCHMARK_DIR, MANIFEST_PATH, PAPER_SLICE, read_manifest, split_of
 from cw_server.provenance import now, software_versions
 

@@ -40,7 +40,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from cw_client.modalities import DEPTH, LEFT, MODALITY_SPECS, POINTS, RGB, RIGHT, tactile_force_field_key
+from cw_client.shared.modalities import DEPTH, LEFT, MODALITY_SPECS, POINTS, RGB, RIGHT, tactile_force_field_key
 from cw_server.data.dataset import ACTION
 from cw_server.formats.paper_layout import (
     PLUG_POS,

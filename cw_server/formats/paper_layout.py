@@ -50,7 +50,7 @@ from typing import Any
 
 import numpy as np
 
-from cw_client.modalities import FINGERS, FORCE_FIELD, MODALITY_SPECS, tactile_rgb_key
+from cw_client.shared.modalities import FINGERS, FORCE_FIELD, MODALITY_SPECS, tactile_rgb_key
 from cw_server.data.dataset import ACTION, STATE, ArraySpec, Dataset, DatasetError, DatasetWriter
 from cw_server.env import ContactWorldEnv, make_env
 from cw_server.formats.staging import staged_output

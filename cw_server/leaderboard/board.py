@@ -2,7 +2,7 @@
 
 Ranked boards: one per (task, split, benchmark version, slice of pairs), exactly the boards
 `cw results` prints, in its order and ranked by the same function
-(`cw_client.leaderboard.boards`, fed each entry's `ranking_row`): nothing else decides an
+(`cw_client.shared.leaderboard.boards`, fed each entry's `ranking_row`): nothing else decides an
 order on the site, so the site and the command line cannot disagree.
 
 Main boards: the paper's task x column tables, one per (split, benchmark version), over
@@ -20,8 +20,8 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from cw_client import leaderboard
-from cw_client.vocabulary import Split
+from cw_client.shared import leaderboard
+from cw_client.shared.vocabulary import Split
 from cw_server.leaderboard.entries import Column, Entry
 from cw_server.tasks.registry import TASKS
 
@@ -66,7 +66,7 @@ class RankedBoard:
 
     @property
     def offsets(self) -> tuple[int, ...]:
-        """The slice's goal offsets in increasing order (cw_client.leaderboard's board)."""
+        """The slice's goal offsets in increasing order (cw_client.shared.leaderboard's board)."""
         return tuple(self.info["offsets"])
 
     @property

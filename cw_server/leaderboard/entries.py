@@ -2,7 +2,7 @@
 
 Reports read entries, never a store: whatever holds the results (job folders today, a
 database later) builds `Entry` records with `Entry.from_summary`, from the metrics summary
-that `cw_client.metrics.summarise_episodes` made. Success counts per offset are counted
+that `cw_client.shared.metrics.summarise_episodes` made. Success counts per offset are counted
 from the episode records, so confidence intervals use the real number of episodes.
 
 An entry's *column* is what the paper's tables put in a column: a world model's modality
@@ -11,7 +11,7 @@ an action-stream policy (a controller of the submitter's, which plans with no wo
 and any entry without modalities is a column of its own, named after the submission and
 grouped apart from the planners (`Column.role`).
 
-`Entry.ranking_row` is the entry as the fields `cw_client.leaderboard.boards` ranks by, so
+`Entry.ranking_row` is the entry as the fields `cw_client.shared.leaderboard.boards` ranks by, so
 the site ranks entries with the very function `cw results` uses.
 """
 from __future__ import annotations
@@ -21,9 +21,9 @@ from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any
 
-from cw_client.intervals import episode_bootstrap
-from cw_client.leaderboard import slice_id
-from cw_client.modalities import (
+from cw_client.shared.intervals import episode_bootstrap
+from cw_client.shared.leaderboard import slice_id
+from cw_client.shared.modalities import (
     FINGERS,
     FRONT,
     POINTCLOUD,
@@ -32,7 +32,7 @@ from cw_client.modalities import (
     tactile_force_field_key,
     tactile_rgb_key,
 )
-from cw_client.vocabulary import Split, SubmissionKind, submission_kind
+from cw_client.shared.vocabulary import Split, SubmissionKind, submission_kind
 from cw_server.data.pairs import PAPER_SLICE  # summaries from before slices: all played the paper's
 
 VISUAL_LABELS = {WRIST: "Wrist", FRONT: "Front", POINTCLOUD: "PointCloud"}
@@ -76,7 +76,7 @@ class Entry:
 
     id: str  # unique among entries (a job id)
     submission: str  # the name it was submitted under
-    kind: str  # a SubmissionKind (cw_client.vocabulary): checkpoint | baseline | stream
+    kind: str  # a SubmissionKind (cw_client.shared.vocabulary): checkpoint | baseline | stream
     modalities: tuple[str, ...]
     task: str
     split: str
@@ -98,7 +98,7 @@ class Entry:
     @cached_property
     def success_interval(self) -> tuple[float, float] | None:
         """95 % episode-clustered bootstrap interval of `success_rate` from the episode
-        records (cw_client.intervals); None for records without their episode."""
+        records (cw_client.shared.intervals); None for records without their episode."""
         return episode_bootstrap(self.episodes) if self.episodes else None
 
     @property
@@ -108,7 +108,7 @@ class Entry:
 
     @property
     def slice_id(self) -> str:
-        """Which pairs it played, named as the store names them (cw_client.leaderboard.slice_id)."""
+        """Which pairs it played, named as the store names them (cw_client.shared.leaderboard.slice_id)."""
         return slice_id(self.pairs)
 
     @property
@@ -127,7 +127,7 @@ class Entry:
         return column_of(self.modalities, self.submission)
 
     def ranking_row(self) -> dict[str, Any]:
-        """The entry as a results row of the fields `cw_client.leaderboard.boards` groups and
+        """The entry as a results row of the fields `cw_client.shared.leaderboard.boards` groups and
         ranks by (the store's own rows carry the same values)."""
         return {"job": self.id, "name": self.submission, "kind": self.kind, "task": self.task, "split": self.split,
                 "benchmark_version": self.benchmark_version, "slice": self.slice_id, "full": self.full,

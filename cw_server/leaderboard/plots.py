@@ -4,7 +4,7 @@ no global pyplot state).
 * success against goal offset, one figure per ranked board (a task on one slice), one line
   per entry in rank order (the first `CURVE_ENTRIES`), with 95 % Wilson intervals from the
   episodes played at each offset, and the average over offsets at the right ("avg") with
-  its 95 % episode-clustered bootstrap interval (cw_client.intervals: the offsets share
+  its 95 % episode-clustered bootstrap interval (cw_client.shared.intervals: the offsets share
   held-out episodes, so they are not independent);
 * success per category on a main board, grouped bars per column (mean over the category's
   tasks);
@@ -32,8 +32,8 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from cw_client.intervals import wilson_interval
-from cw_client.vocabulary import SubmissionKind
+from cw_client.shared.intervals import wilson_interval
+from cw_client.shared.vocabulary import SubmissionKind
 from cw_server.leaderboard.board import Board, RankedBoard
 from cw_server.leaderboard.entries import Entry, tactile_of
 

@@ -23,7 +23,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from cw_client.vocabulary import Split
+from cw_client.shared.vocabulary import Split
 from cw_server.data.pairs import BENCHMARK_DIR, MANIFEST_PATH, read_manifest
 from cw_server.leaderboard import plots, tables
 from cw_server.leaderboard.board import Board, RankedBoard, main_boards, ranked_boards

@@ -24,8 +24,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from cw_client.intervals import wilson_interval
-from cw_client.vocabulary import Split
+from cw_client.shared.intervals import wilson_interval
+from cw_client.shared.vocabulary import Split
 from cw_server.leaderboard.board import Board, RankedBoard, category_of, task_order
 from cw_server.leaderboard.entries import BASELINE, MODEL, POLICY, Entry
 from cw_server.leaderboard.plots import Gain

@@ -3,7 +3,7 @@ cw_server.leaderboard.board), as Markdown, CSV, LaTeX and HTML.
 
 * main table (the paper's "main_results"): tasks grouped by category as rows, modality
   combinations as columns, each cell the success rate averaged over the goal offsets with
-  its 95 % episode-clustered bootstrap interval (`cw_client.intervals`; none on the
+  its 95 % episode-clustered bootstrap interval (`cw_client.shared.intervals`; none on the
   average over tasks), the best modality combination of each row in bold (unless all
   tie), and the average over tasks;
 * long-horizon table ("long_horizon"): one row per goal offset, each cell the success at
@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cw_client.modalities import POINTCLOUD
+from cw_client.shared.modalities import POINTCLOUD
 from cw_server.leaderboard.board import Board
 from cw_server.leaderboard.entries import BASELINE, MODEL, ONLY, POLICY, TACTILE_LABELS, VISUAL_LABELS, Column
 

@@ -23,8 +23,8 @@ from typing import Any
 import numpy as np
 from PIL import Image
 
-from cw_client.atomic import atomic_path
-from cw_client.modalities import FRONT, WRIST, tactile_depth_key, tactile_force_field_key, tactile_rgb_key
+from cw_client.shared.atomic import atomic_path
+from cw_client.shared.modalities import FRONT, WRIST, tactile_depth_key, tactile_force_field_key, tactile_rgb_key
 from cw_server.data.pairs import BENCHMARK_DIR, Pair, goal_observation, load_pairs, read_manifest
 from cw_server.env import make_env
 from cw_server.sim.state import SimState
@@ -122,7 +122,7 @@ def write_video(frames: Iterable[np.ndarray], path: Path, *, fps: int = FPS, gif
     """Write the frames to `path` as mp4, or as GIF (`path` with a .gif suffix) when `gif`
     is true or, by default, when no ffmpeg binary is available. Returns the file written.
     mp4 frames are padded with black to a multiple of 16 pixels (H.264 macroblocks). The
-    file appears whole or not at all (`cw_client.atomic.atomic_path`), with permissions
+    file appears whole or not at all (`cw_client.shared.atomic.atomic_path`), with permissions
     `mode` when given (else PUBLIC_MODE), and is never readable to others while written."""
     path = Path(path)
     if gif is None:

@@ -11,8 +11,8 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass, fields
 
-from cw_client.modalities import FINGERS, FRONT, POINTCLOUD, RIGHT, WRIST, tactile_key
-from cw_client.modalities import TACTILE_KINDS as SENSED
+from cw_client.shared.modalities import FINGERS, FRONT, POINTCLOUD, RIGHT, WRIST, tactile_key
+from cw_client.shared.modalities import TACTILE_KINDS as SENSED
 from cw_server.model.action_range import ActionRangeError, parse_action_range
 
 ARCHITECTURE = "contactworld-jepa-gru"

@@ -11,7 +11,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from cw_client.modalities import FORCE_FIELD_SHAPE, POINTCLOUD
+from cw_client.shared.modalities import FORCE_FIELD_SHAPE, POINTCLOUD
 
 from .config import ModelConfig
 

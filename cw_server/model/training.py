@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
-from cw_client.atomic import atomic_write
+from cw_client.shared.atomic import atomic_write
 from cw_server.data.dataset import load_dataset
 from cw_server.model.checkpoint import load_checkpoint, save_checkpoint
 from cw_server.model.config import ModelConfig

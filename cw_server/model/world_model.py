@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from cw_client.modalities import DEPTH, FORCE_FIELD, MODALITY_SPECS, POINTS
+from cw_client.shared.modalities import DEPTH, FORCE_FIELD, MODALITY_SPECS, POINTS
 
 from .config import ConfigError, ModelConfig
 from .encoders import FORCE_CHANNELS, POINT_CHANNELS, tactile_encoder, visual_encoder

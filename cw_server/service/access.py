@@ -10,8 +10,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from cw_client.errors import InvalidArgument, NotFound
-from cw_client.protocol import MAX_ID_CHARS
+from cw_client.shared.errors import InvalidArgument, NotFound
+from cw_client.shared.protocol import MAX_ID_CHARS
 from cw_server.service.limits import brief
 
 

@@ -22,8 +22,8 @@ from pathlib import Path
 
 import msgpack
 
-from cw_client.errors import ResourceExhausted
-from cw_client.protocol import MAX_ID_CHARS
+from cw_client.shared.errors import ResourceExhausted
+from cw_client.shared.protocol import MAX_ID_CHARS
 from cw_server.provenance import now
 from cw_server.service.disk import RotatingFile, free_bytes
 

@@ -9,8 +9,14 @@ from __future__ import annotations
 from functools import cached_property
 from pathlib import Path
 
-from cw_client.errors import InvalidArgument, NotFound
-from cw_client.modalities import ACTION_SPEC, ALL_MODALITIES, DEFAULT_MODALITIES, MODALITY_SPECS, validate_modalities
+from cw_client.shared.errors import InvalidArgument, NotFound
+from cw_client.shared.modalities import (
+    ACTION_SPEC,
+    ALL_MODALITIES,
+    DEFAULT_MODALITIES,
+    MODALITY_SPECS,
+    validate_modalities,
+)
 from cw_server.data.difficulty import task_contact_pairs, task_contact_slice, task_hard_pairs
 from cw_server.data.pairs import BENCHMARK_DIR, BUDGETS, MANIFEST_PATH, OFFSETS, read_manifest, split_of
 from cw_server.service.limits import brief

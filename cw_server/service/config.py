@@ -33,7 +33,7 @@ from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from cw_client.protocol import DEFAULT_ADDRESS, MAX_MESSAGE_BYTES
+from cw_client.shared.protocol import DEFAULT_ADDRESS, MAX_MESSAGE_BYTES
 from cw_server.eval.backends import BACKENDS
 from cw_server.service.auth import is_loopback
 from cw_server.service.limits import JobLimits, brief, is_int

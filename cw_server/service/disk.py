@@ -6,7 +6,7 @@ fault nor a server bug, and both may pass: `disk_error` turns them into the type
 retryable errors the request is answered with (RESOURCE_EXHAUSTED, UNAVAILABLE), and
 anything else stays an error for the caller to treat as a bug. The audit log and the
 server log are `RotatingFile`s: each record is appended whole or not at all
-(`cw_client.atomic.append_whole`), and the file is rotated before it would outgrow its
+(`cw_client.shared.atomic.append_whole`), and the file is rotated before it would outgrow its
 configured size, so no client can fill the disk through them.
 """
 from __future__ import annotations
@@ -16,8 +16,8 @@ import os
 import sqlite3
 from pathlib import Path
 
-from cw_client.atomic import append_whole
-from cw_client.errors import ProtocolError, ResourceExhausted, Unavailable
+from cw_client.shared.atomic import append_whole
+from cw_client.shared.errors import ProtocolError, ResourceExhausted, Unavailable
 
 FULL = frozenset((errno.ENOSPC, errno.EDQUOT, errno.EFBIG))
 FAILING = frozenset((errno.EIO, errno.EROFS))

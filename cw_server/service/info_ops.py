@@ -9,8 +9,14 @@ from __future__ import annotations
 import time
 
 from cw_client import __version__
-from cw_client.errors import FailedPrecondition, InvalidArgument
-from cw_client.protocol import MAX_MESSAGE_BYTES, MAX_NESTING, MAX_REQUEST_ELEMENTS, PROTOCOL_MAJOR, PROTOCOL_VERSION
+from cw_client.shared.errors import FailedPrecondition, InvalidArgument
+from cw_client.shared.protocol import (
+    MAX_MESSAGE_BYTES,
+    MAX_NESTING,
+    MAX_REQUEST_ELEMENTS,
+    PROTOCOL_MAJOR,
+    PROTOCOL_VERSION,
+)
 from cw_server.service.access import Caller
 from cw_server.service.catalogue import Catalogue
 from cw_server.service.config import ServerConfig

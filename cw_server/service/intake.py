@@ -11,8 +11,8 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
-from cw_client.errors import InvalidArgument, ProtocolError
-from cw_client.protocol import check_request, decode_values, pack, reply_error, scan_frame, unpack_frame
+from cw_client.shared.errors import InvalidArgument, ProtocolError
+from cw_client.shared.protocol import check_request, decode_values, pack, reply_error, scan_frame, unpack_frame
 from cw_server.service.access import Caller
 
 log = logging.getLogger("cw_server.service")

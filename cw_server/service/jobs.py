@@ -38,8 +38,8 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from cw_client.errors import Cancelled, FailedPrecondition, InvalidArgument, NotFound
-from cw_client.vocabulary import Split, SubmissionKind
+from cw_client.shared.errors import Cancelled, FailedPrecondition, InvalidArgument, NotFound
+from cw_client.shared.vocabulary import Split, SubmissionKind
 from cw_server.eval.job_folder import JOB_FILE, JobFolder
 from cw_server.eval.spec import EvaluationSpec, full_slice
 from cw_server.eval.store import JobRecord, ResultStore, StoreError, Submission

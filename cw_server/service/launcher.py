@@ -2,7 +2,7 @@
 
 The server runs as a subprocess on a free loopback port with its own state folder; its
 output goes to state_dir/server.log. Readiness is a `ping` over a fresh REQ socket, built
-with the wire codec (`cw_client.protocol`), without the client's retries; for a server run
+with the wire codec (`cw_client.shared.protocol`), without the client's retries; for a server run
 with `--auth`, `curve` gives the keys that ping uses.
 """
 from __future__ import annotations
@@ -17,8 +17,7 @@ from pathlib import Path
 
 import zmq
 
-from cw_client.keys import make_curve_client
-from cw_client.protocol import pack, request, unpack
+from cw_client.shared.protocol import pack, request, unpack
 
 
 def free_port() -> int:
@@ -62,8 +61,9 @@ class ServerProcess:
         context: zmq.Context = zmq.Context.instance()
         sock = context.socket(zmq.REQ)
         sock.setsockopt(zmq.LINGER, 0)
-        if self.curve is not None:
-            make_curve_client(sock, *self.curve)
+        if self.curve is not None:  # a CURVE client's socket options (zmq's own), set before connect
+            sock.curve_serverkey = self.curve[0]
+            sock.curve_publickey, sock.curve_secretkey = self.curve[1]
         sock.connect(self.address)
         try:
             sock.send(pack(request("ping", request_id=f"live-{os.getpid()}-{time.monotonic_ns()}")))

@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from typing import TypeGuard
 
-from cw_client.errors import InvalidArgument
+from cw_client.shared.errors import InvalidArgument
 
 QUOTE_CHARS = 60
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from cw_client.errors import InvalidArgument
+from cw_client.shared.errors import InvalidArgument
 
 
 @dataclass(frozen=True)

@@ -37,8 +37,8 @@ from dataclasses import dataclass
 
 import zmq
 
-from cw_client.errors import ProtocolError
-from cw_client.protocol import pack, reply_error
+from cw_client.shared.errors import ProtocolError
+from cw_client.shared.protocol import pack, reply_error
 from cw_server.service.audit import AuditLog
 from cw_server.service.intake import Route
 from cw_server.service.replies import Entry, ReplyCache

@@ -20,7 +20,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, fields
 from datetime import datetime
 
-from cw_client.errors import InvalidArgument, ResourceExhausted
+from cw_client.shared.errors import InvalidArgument, ResourceExhausted
 
 DAY_S = 24 * 3600.0
 

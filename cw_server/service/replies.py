@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cw_client.errors import InvalidArgument, ReplyEvicted
+from cw_client.shared.errors import InvalidArgument, ReplyEvicted
 from cw_server.service.limits import brief
 
 SESSION_REPLIES = 16  # per session: observations make replies large, retries need only the latest

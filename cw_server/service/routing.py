@@ -19,8 +19,15 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 
-from cw_client.errors import Internal, InvalidArgument, ProtocolError, ResourceExhausted, Unavailable, Unimplemented
-from cw_client.protocol import pack, reply_error, reply_ok
+from cw_client.shared.errors import (
+    Internal,
+    InvalidArgument,
+    ProtocolError,
+    ResourceExhausted,
+    Unavailable,
+    Unimplemented,
+)
+from cw_client.shared.protocol import pack, reply_error, reply_ok
 from cw_server.service.access import Caller, may_see
 from cw_server.service.audit import AUDITED, NEEDS_ROOM
 from cw_server.service.disk import disk_error

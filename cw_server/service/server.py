@@ -30,7 +30,7 @@ from pathlib import Path
 
 import zmq
 
-from cw_client.protocol import MAX_MESSAGE_BYTES, PROTOCOL_VERSION
+from cw_client.shared.protocol import MAX_MESSAGE_BYTES, PROTOCOL_VERSION
 from cw_server.eval.store import ResultStore
 from cw_server.service import intake, ray_head
 from cw_server.service.audit import AuditLog

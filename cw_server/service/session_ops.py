@@ -15,8 +15,8 @@ import logging
 import secrets
 import sqlite3
 
-from cw_client.errors import InvalidArgument, ResourceExhausted
-from cw_client.vocabulary import SubmissionKind
+from cw_client.shared.errors import InvalidArgument, ResourceExhausted
+from cw_client.shared.vocabulary import SubmissionKind
 from cw_server.service.access import Caller
 from cw_server.service.audit import AuditLog
 from cw_server.service.catalogue import Catalogue, check_modalities, observation_spec

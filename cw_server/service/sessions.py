@@ -15,8 +15,8 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from cw_client.errors import Internal, InvalidArgument, NotFound, ResourceExhausted
-from cw_client.protocol import pack, reply_error, reply_ok, unpack
+from cw_client.shared.errors import Internal, InvalidArgument, NotFound, ResourceExhausted
+from cw_client.shared.protocol import pack, reply_error, reply_ok, unpack
 from cw_server.service.access import Caller, may_see
 from cw_server.service.intake import Route
 from cw_server.service.limits import brief

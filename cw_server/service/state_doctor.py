@@ -19,7 +19,7 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from cw_client.jsonfile import write_json
+from cw_client.shared.jsonfile import write_json
 from cw_server.eval.job_folder import JOB_FILE, JobFolder
 from cw_server.eval.store import STORE_FILE, ResultStore
 from cw_server.service.jobs import DONE, JOB_FIELDS, Job

@@ -14,8 +14,8 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 
-from cw_client.errors import FailedPrecondition, Internal, ProtocolError
-from cw_client.protocol import pack, reply_error, reply_ok, unpack
+from cw_client.shared.errors import FailedPrecondition, Internal, ProtocolError
+from cw_client.shared.protocol import pack, reply_error, reply_ok, unpack
 from cw_server.service.access import Caller, object_id
 from cw_server.service.catalogue import Catalogue
 from cw_server.service.intake import Route

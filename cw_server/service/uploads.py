@@ -4,7 +4,7 @@ An upload lives in state_dir/uploads/<id>.part until a successful `submit` moves
 one whose checkpoint is refused, or that its client aborts (`upload_abort`), is deleted at
 once, and one whose client vanished after the idle timeout. A chunk that fails a check is
 not written, so a failed request changes nothing; one the disk cannot take (full or failing)
-is cut back off the file (`cw_client.atomic.append_whole`) and answered RESOURCE_EXHAUSTED or
+is cut back off the file (`cw_client.shared.atomic.append_whole`) and answered RESOURCE_EXHAUSTED or
 UNAVAILABLE (disk.py), so the file always holds exactly the bytes acknowledged. Uploads
 belong to the user who began them.
 
@@ -24,8 +24,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from cw_client.atomic import append_to
-from cw_client.errors import FailedPrecondition, InvalidArgument, NotFound, ResourceExhausted
+from cw_client.shared.atomic import append_to
+from cw_client.shared.errors import FailedPrecondition, InvalidArgument, NotFound, ResourceExhausted
 from cw_server.service.access import Caller, may_see
 from cw_server.service.disk import disk_error
 from cw_server.service.limits import brief, is_int

@@ -21,8 +21,8 @@ from collections.abc import Callable, Hashable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
-from cw_client.errors import Internal, InvalidArgument, ProtocolError
-from cw_client.protocol import pack, reply_error
+from cw_client.shared.errors import Internal, InvalidArgument, ProtocolError
+from cw_client.shared.protocol import pack, reply_error
 from cw_server.service.workers import Worker
 
 

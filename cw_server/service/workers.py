@@ -19,8 +19,8 @@ from multiprocessing.connection import Connection
 
 import numpy as np
 
-from cw_client.errors import FailedPrecondition, Internal, InvalidArgument, NotFound, ProtocolError
-from cw_client.protocol import decode_values, pack, reply_error, reply_ok, unpack, unpack_frame
+from cw_client.shared.errors import FailedPrecondition, Internal, InvalidArgument, NotFound, ProtocolError
+from cw_client.shared.protocol import decode_values, pack, reply_error, reply_ok, unpack, unpack_frame
 from cw_server.eval.backends.base import SINGLE_THREADED
 from cw_server.service.limits import brief
 

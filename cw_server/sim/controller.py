@@ -2,7 +2,7 @@
 
 An action is `[dx, dy, dz, droll, dpitch, dyaw]` in the robot base frame (here the world
 frame: the base sits at the origin, unrotated), scaled by 0.01 m and 0.05 rad per unit and
-clipped to [-1, 1] (`cw_client.modalities.ACTION_SPEC`); a 7th entry, where present,
+clipped to [-1, 1] (`cw_client.shared.modalities.ACTION_SPEC`); a 7th entry, where present,
 commands the gripper from -1 (open) to +1 (closed). The controller keeps a target pose
 that each action moves, solves IK once per control step and leaves the joint motors to
 track it over the physics substeps.
@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from pybullet_utils.bullet_client import BulletClient
 
-from cw_client.modalities import ACTION_SPEC
+from cw_client.shared.modalities import ACTION_SPEC
 from cw_server.sim.drives import make_drive
 from cw_server.sim.physics import PhysicsConfig
 from cw_server.sim.robot import FINGER_OPEN, GRIP_FORCE, Panda

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cw_client.modalities import (
+from cw_client.shared.modalities import (
     FINGERS,
     FRONT,
     POINTCLOUD,

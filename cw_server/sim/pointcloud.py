@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 import open3d
 
-from cw_client.modalities import POINTCLOUD_SIZE
+from cw_client.shared.modalities import POINTCLOUD_SIZE
 from cw_server.sim.cameras import CameraImage, CameraSpec
 
 

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 from pybullet_utils.bullet_client import BulletClient
 
-from cw_client.modalities import FINGERS, LEFT, RIGHT
+from cw_client.shared.modalities import FINGERS, LEFT, RIGHT
 from cw_server.paths import PANDA_URDF, require
 from cw_server.sim.frames import link_frame_pose
 

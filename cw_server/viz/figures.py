@@ -13,7 +13,7 @@ from collections.abc import Callable
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from cw_client.modalities import (
+from cw_client.shared.modalities import (
     FINGERS,
     FRONT,
     MODALITY_SPECS,

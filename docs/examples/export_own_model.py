@@ -30,7 +30,7 @@ import torch
 from torch import nn
 
 OPSET = 17
-POINTCLOUD = {"shape": [1024, 6], "dtype": "float32"}  # as the server renders it (cw_client.modalities)
+POINTCLOUD = {"shape": [1024, 6], "dtype": "float32"}  # as the server renders it (cw_client.shared.modalities)
 
 
 class PointMLPEncoder(nn.Module):

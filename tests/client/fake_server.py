@@ -8,7 +8,7 @@ from collections.abc import Callable
 import msgpack
 import zmq
 
-from cw_client.protocol import reply_ok
+from cw_client.shared.protocol import reply_ok
 
 # (request, index) -> the reply map to send, or None for "leave this request unanswered".
 Handler = Callable[[dict, int], "dict | None"]

@@ -5,8 +5,8 @@ import os
 
 import pytest
 
-from cw_client.atomic import atomic_path, atomic_write
-from cw_client.jsonfile import write_json
+from cw_client.shared.atomic import atomic_path, atomic_write
+from cw_client.shared.jsonfile import write_json
 
 
 def test_atomic_write_replaces_the_file_and_syncs_file_and_folder(tmp_path, monkeypatch):

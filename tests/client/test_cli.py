@@ -11,11 +11,12 @@ import sys
 import pytest
 
 from cw_client.cli import main
-from cw_client.cli_commands.status import format_eta, progress_text
+from cw_client.cli_commands.status import progress_text
 from cw_client.client import Client
-from cw_client.intervals import episode_bootstrap
-from cw_client.metrics import summarise_episodes
-from cw_client.vocabulary import SubmissionKind
+from cw_client.shared.intervals import episode_bootstrap
+from cw_client.shared.metrics import summarise_episodes
+from cw_client.shared.progress import format_eta
+from cw_client.shared.vocabulary import SubmissionKind
 from cw_server.paths import ASSETS_DIR
 from tests.client.fake_server import FakeServer, scripted
 from tests.live_server import free_port
@@ -200,7 +201,7 @@ def test_cw_submit_wait_then_status_and_results(live_server, capsys):
 
 
 def test_a_former_command_name_still_runs_its_command():
-    from cw_client.cli_commands.dispatch import Command, build_parser, run
+    from cw_client.shared.dispatch import Command, build_parser, run
 
     ran = []
     commands = {"prediction-error": Command("help", lambda parser: parser.add_argument("--n", type=int),

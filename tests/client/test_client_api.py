@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 import zmq
 
-from cw_client import errors
 from cw_client.client import Client
-from cw_client.protocol import pack, reply_error, reply_ok, request, unpack
 from cw_client.remote_env import RemoteEnv
+from cw_client.shared import errors
+from cw_client.shared.protocol import pack, reply_error, reply_ok, request, unpack
 from tests.client.fake_server import FakeServer, echo
 
 TASK = "insertion_usb"

@@ -13,8 +13,8 @@ from gymnasium.utils.env_checker import check_env
 
 from cw_client import gym_registration
 from cw_client.client import Client
-from cw_client.errors import FailedPrecondition
 from cw_client.remote_env import RemoteEnv
+from cw_client.shared.errors import FailedPrecondition
 from tests.client.fake_server import FakeServer
 
 TASK = "insertion_usb"

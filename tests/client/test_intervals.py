@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from cw_client.intervals import BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED, Z_95, episode_bootstrap, wilson_interval
+from cw_client.shared.intervals import BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED, Z_95, episode_bootstrap, wilson_interval
 
 
 def test_three_of_ten_matches_the_published_interval():
@@ -108,7 +108,7 @@ def test_records_without_their_episode_get_no_interval_and_bad_input_is_refused(
 
 
 def test_the_summary_carries_the_interval_of_its_records():
-    from cw_client.metrics import ERROR_FIELDS, summarise_episodes
+    from cw_client.shared.metrics import ERROR_FIELDS, summarise_episodes
 
     errors = dict.fromkeys(ERROR_FIELDS, 0.01)
     records = [{**r, "task": "t", "budget": 15, "steps": 3, "initial_errors": errors, "final_errors": errors,

@@ -9,9 +9,10 @@ import tarfile
 
 import pytest
 
-from cw_client import errors
 from cw_client.client import Client
-from cw_client.jobs import JobFailed, checkpoint_archive, submit_checkpoint, upload, wait
+from cw_client.jobs import JobFailed, submit_checkpoint, upload, wait
+from cw_client.shared import errors
+from cw_client.shared.checkpoint_archive import upload_bytes
 from cw_server.model.checkpoint import checkpoint_sha256
 from cw_server.paths import ASSETS_DIR
 from tests.client.fake_server import FakeServer, scripted
@@ -24,7 +25,7 @@ TASK = "insertion_usb"
 
 
 def test_a_folder_is_archived_in_the_servers_canonical_form():
-    data = checkpoint_archive(REFERENCE)
+    data = upload_bytes(REFERENCE)
     assert hashlib.sha256(data).hexdigest() == checkpoint_sha256(REFERENCE)
     with tarfile.open(fileobj=io.BytesIO(data), mode="r:") as tf:
         members = tf.getmembers()
@@ -37,13 +38,13 @@ def test_a_folder_is_archived_in_the_servers_canonical_form():
 def test_an_archive_file_is_sent_as_it_is(tmp_path):
     archive = tmp_path / "ckpt.tar"
     archive.write_bytes(b"\x00" * 1536)
-    assert checkpoint_archive(archive) == b"\x00" * 1536
+    assert upload_bytes(archive) == b"\x00" * 1536
 
 
 def test_a_folder_without_its_weights_is_refused_locally(tmp_path):
     (tmp_path / "config.json").write_text("{}")
     with pytest.raises(FileNotFoundError, match="model.safetensors"):
-        checkpoint_archive(tmp_path)
+        upload_bytes(tmp_path)
 
 
 # --- wait over stand-in sockets -----------------------------------------------------------
@@ -125,7 +126,7 @@ def test_submit_and_wait_return_the_jobs_summary(client):
 
 
 def test_an_upload_whose_sha256_does_not_match_is_refused(client):
-    data = checkpoint_archive(REFERENCE)
+    data = upload_bytes(REFERENCE)
     began = client.upload_begin(len(data), hashlib.sha256(b"something else").hexdigest())
     for offset in range(0, len(data), began["chunk_bytes"]):
         client.upload_chunk(began["upload"], offset, data[offset:offset + began["chunk_bytes"]])
@@ -148,7 +149,7 @@ def test_a_malformed_checkpoint_is_invalid_argument(client):
 
 def test_an_archive_file_job_cancelled_makes_wait_raise_cancelled(client, tmp_path):
     archive = tmp_path / "reference.tar"
-    archive.write_bytes(checkpoint_archive(REFERENCE))
+    archive.write_bytes(upload_bytes(REFERENCE))
     job = submit_checkpoint(client, archive, TASK, offsets=[12])  # all pairs: still running when cancelled
     assert client.cancel(job)["state"] in ("cancelled", "queued", "running")
     with pytest.raises(errors.Cancelled):

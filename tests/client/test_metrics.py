@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from cw_client.metrics import ERROR_FIELDS, summarise_episodes, table
+from cw_client.shared.metrics import ERROR_FIELDS, summarise_episodes, table
 
 
 def record(seed: int, offset: int, pair: int, success: bool, steps: int, error: float, cost=None, *,

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cw_client.modalities import (
+from cw_client.shared.modalities import (
     ACTION_SPEC,
     ALL_MODALITIES,
     DEPTH,

@@ -12,8 +12,8 @@ import pytest
 
 from cw_client.cli import main
 from cw_client.client import Client
-from cw_client.protocol import DEFAULT_ADDRESS
 from cw_client.settings import FIELDS, Settings, config_path, load_settings, settings_text
+from cw_client.shared.protocol import DEFAULT_ADDRESS
 
 FILE = 'server = "tcp://file:1"  # a comment\nkey = \'~/file.key_secret\'\n\nserver_key = "file\\\\server \\"key\\""\n'
 

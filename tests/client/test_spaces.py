@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 from gymnasium import spaces
 
-from cw_client.modalities import MODALITY_SPECS
+from cw_client.shared.modalities import MODALITY_SPECS
 from cw_client.spaces import Box, Dict, box_from_spec, dict_from_spec
 
 ACTION = {"shape": [6], "dtype": "<f4", "low": -1.0, "high": 1.0}

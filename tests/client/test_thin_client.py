@@ -7,7 +7,7 @@ import sys
 
 
 def test_client_imports_neither_torch_nor_pybullet():
-    code = ("import sys, cw_client, cw_client.cli, cw_client.modalities; "
+    code = ("import sys, cw_client, cw_client.cli, cw_client.shared.modalities; "
             "bad = [m for m in ('torch', 'pybullet', 'open3d', 'gymnasium', 'cw_server') if m in sys.modules]; "
             "print(bad); sys.exit(1 if bad else 0)")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)

@@ -14,9 +14,9 @@ import pytest
 
 from cw_client.cli import main
 from cw_client.client import NO_KEY_HINT, WRONG_KEY_HINT, Client
-from cw_client.errors import DeadlineExceeded, NotFound
 from cw_client.jobs import play_scored
 from cw_client.settings import FIELDS, Settings
+from cw_client.shared.errors import DeadlineExceeded, NotFound
 from cw_server.cli.main import main as server_cli
 from cw_server.paths import ASSETS_DIR
 from tests.live_server import LiveServer, free_port

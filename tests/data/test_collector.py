@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cw_client.modalities import ALL_MODALITIES, tactile_force_field_key
+from cw_client.shared.modalities import ALL_MODALITIES, tactile_force_field_key
 from cw_server.cli.main import main
 from cw_server.data.collector import CollectConfig, collect, parse_modalities
 from cw_server.data.dataset import DatasetError, DatasetWriter, dataset_specs, load_dataset, read_manifest

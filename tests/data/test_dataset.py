@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import zarr
 
-from cw_client.modalities import MODALITY_SPECS, POINTCLOUD, WRIST, tactile_force_field_key
+from cw_client.shared.modalities import MODALITY_SPECS, POINTCLOUD, WRIST, tactile_force_field_key
 from cw_server import make_env
 from cw_server.data.collector import CollectConfig, collect, write_manifest
 from cw_server.data.dataset import (

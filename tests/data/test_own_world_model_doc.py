@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from cw_client import __version__
-from cw_client.cli_commands.dispatch import build_parser
+from cw_client.shared.dispatch import build_parser
 from cw_server.cli import main as cw_server
 from cw_server.data.dataset import load_dataset
 from cw_server.env import make_env

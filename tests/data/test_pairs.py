@@ -238,7 +238,7 @@ def test_built_pairs_replay_to_their_goal_bit_for_bit_in_a_fresh_process(small_b
 
 
 def test_goal_observations_are_rendered_from_the_goal_state():
-    from cw_client.modalities import POINTCLOUD, tactile_force_field_key
+    from cw_client.shared.modalities import POINTCLOUD, tactile_force_field_key
     from cw_server.data.pairs import goal_observation
 
     pair = load_pairs("insertion_usb").with_offset(48)[0]

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cw_client.modalities import POINTCLOUD, tactile_force_field_key
+from cw_client.shared.modalities import POINTCLOUD, tactile_force_field_key
 from cw_server import make_env
 from cw_server.data.pairs import goal_observation, load_pairs, restore_pair
 from cw_server.eval.baselines import CENTROID_RADIUS_M, centroid_difference

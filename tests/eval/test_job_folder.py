@@ -8,7 +8,7 @@ import os
 
 import pytest
 
-from cw_client.vocabulary import SubmissionKind
+from cw_client.shared.vocabulary import SubmissionKind
 from cw_server.eval.job_folder import PROGRESS_FILE, JobFolder
 from cw_server.eval.progress import Progress
 from cw_server.eval.store import ResultStore

@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from cw_client.modalities import POINTCLOUD, tactile_force_field_key
+from cw_client.shared.modalities import POINTCLOUD, tactile_force_field_key
 from cw_server.cli.main import main as cw_server
 from cw_server.data.pairs import OFFSETS
 from cw_server.eval.evaluation import evaluate_checkpoint

@@ -9,9 +9,9 @@ import sqlite3
 
 import pytest
 
-from cw_client import leaderboard
-from cw_client.metrics import ERROR_FIELDS, summarise_episodes
-from cw_client.vocabulary import SUBMISSION_KINDS
+from cw_client.shared import leaderboard
+from cw_client.shared.metrics import ERROR_FIELDS, summarise_episodes
+from cw_client.shared.vocabulary import SUBMISSION_KINDS
 from cw_server.data.pairs import BUDGETS, OFFSETS, read_manifest
 from cw_server.eval.spec import full_slice
 from cw_server.eval.store import JobRecord, ResultStore, StoreError, Submission
@@ -185,7 +185,7 @@ def test_a_submission_keeps_its_family_and_a_schema_1_file_is_upgraded_in_place(
 
 
 def test_the_store_keeps_exactly_the_vocabularys_kinds(tmp_path):
-    """The kind column's CHECK is made from cw_client.vocabulary, so a kind the client can
+    """The kind column's CHECK is made from cw_client.shared.vocabulary, so a kind the client can
     write is one the store keeps, and a file made before reads the same kinds."""
     with ResultStore(tmp_path / "results.sqlite") as store:
         for kind in SUBMISSION_KINDS:

@@ -6,7 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cw_client.modalities import FRONT, POINTCLOUD, RIGHT, tactile_depth_key, tactile_force_field_key, tactile_rgb_key
+from cw_client.shared.modalities import (
+    FRONT,
+    POINTCLOUD,
+    RIGHT,
+    tactile_depth_key,
+    tactile_force_field_key,
+    tactile_rgb_key,
+)
 from cw_server.cli.main import main
 from cw_server.data.collector import CollectConfig, collect
 

@@ -1,7 +1,7 @@
 """Leaderboard entries from made-up episode records, scored by the real metrics code."""
 from __future__ import annotations
 
-from cw_client.metrics import ERROR_FIELDS, summarise_episodes
+from cw_client.shared.metrics import ERROR_FIELDS, summarise_episodes
 from cw_server.eval.store import JobRecord, ResultStore, Submission
 from cw_server.leaderboard.entries import Entry
 

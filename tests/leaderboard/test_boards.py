@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-from cw_client import leaderboard
-from cw_client.modalities import POINTCLOUD, WRIST, tactile_force_field_key
+from cw_client.shared import leaderboard
+from cw_client.shared.modalities import POINTCLOUD, WRIST, tactile_force_field_key
 from cw_server.eval.store import ResultStore
 from cw_server.leaderboard.board import ranked_boards
 from cw_server.leaderboard.plots import tactile_gains

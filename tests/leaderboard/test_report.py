@@ -5,7 +5,7 @@ import re
 
 from PIL import Image
 
-from cw_client.modalities import POINTCLOUD, tactile_force_field_key
+from cw_client.shared.modalities import POINTCLOUD, tactile_force_field_key
 from cw_server.leaderboard.report import ReportOptions, video_episodes, write_report
 from tests.leaderboard.synthetic import entry
 

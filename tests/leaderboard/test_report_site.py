@@ -9,9 +9,9 @@ import pytest
 from PIL import Image
 
 from cw_client.client import Client
-from cw_client.intervals import episode_bootstrap
 from cw_client.jobs import submit_checkpoint, wait
-from cw_client.modalities import POINTCLOUD, tactile_force_field_key
+from cw_client.shared.intervals import episode_bootstrap
+from cw_client.shared.modalities import POINTCLOUD, tactile_force_field_key
 from cw_server.cli.main import main
 from cw_server.leaderboard.store_entries import load_store
 from cw_server.paths import ASSETS_DIR

@@ -1,5 +1,5 @@
 """The site from a real results store, read back in headless Chromium: every ranked board
-on the task pages lists the store's ranking (cw_client.leaderboard.boards, what `cw
+on the task pages lists the store's ranking (cw_client.shared.leaderboard.boards, what `cw
 results` prints) row for row, policies are labelled as policies, provenance is a table,
 and plots are shown at their own size with text no smaller than plots.FONT_PT."""
 from __future__ import annotations
@@ -7,8 +7,8 @@ from __future__ import annotations
 import pytest
 from matplotlib.text import Text
 
-from cw_client import leaderboard
-from cw_client.modalities import POINTCLOUD, tactile_force_field_key
+from cw_client.shared import leaderboard
+from cw_client.shared.modalities import POINTCLOUD, tactile_force_field_key
 from cw_server.cli.main import main
 from cw_server.eval.store import ResultStore
 from cw_server.leaderboard import plots

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from cw_client.modalities import POINTCLOUD, tactile_force_field_key
+from cw_client.shared.modalities import POINTCLOUD, tactile_force_field_key
 from cw_server.eval.spec import full_slice
 from cw_server.eval.store import JobRecord, ResultStore, Submission
 from cw_server.leaderboard.store_entries import StoredEntryError, load_store, stored_entry

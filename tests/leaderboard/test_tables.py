@@ -7,7 +7,7 @@ import io
 
 import pytest
 
-from cw_client.modalities import POINTCLOUD, WRIST, tactile_depth_key, tactile_force_field_key
+from cw_client.shared.modalities import POINTCLOUD, WRIST, tactile_depth_key, tactile_force_field_key
 from cw_server.leaderboard import tables
 from cw_server.leaderboard.board import main_boards, ranked_boards
 from cw_server.leaderboard.entries import POLICY, column_of
@@ -111,7 +111,7 @@ def test_columns_name_the_modality_combination():
 def test_cells_carry_the_episode_bootstrap_interval_of_their_entry():
     """Records that name their held-out episode give every cell its bootstrap interval, in
     each format; the average over tasks has none."""
-    from cw_client.intervals import episode_bootstrap
+    from cw_client.shared.intervals import episode_bootstrap
 
     made = [entry("a", "insertion_usb", (POINTCLOUD,), {12: 2, 24: 1}, pairs=6, labelled=True, full=True),
             entry("b", "insertion_peg", (POINTCLOUD,), {12: 5, 24: 3}, pairs=6, labelled=True, full=True)]

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 import torch
 
-from cw_client.modalities import MODALITY_SPECS
+from cw_client.shared.modalities import MODALITY_SPECS
 from cw_server.model import checkpoint as ck
 from cw_server.model.checkpoint import (
     CheckpointError,

@@ -8,7 +8,7 @@ import tarfile
 import pytest
 import torch
 
-from cw_client.modalities import POINTCLOUD
+from cw_client.shared.modalities import POINTCLOUD
 from cw_server.model.checkpoint import checkpoint_sha256, load_checkpoint, pack_checkpoint, save_checkpoint
 from cw_server.model.config import ModelConfig
 from cw_server.model.identity import content_hash, identify

@@ -9,7 +9,7 @@ import pytest
 import torch
 import zarr
 
-from cw_client.modalities import POINTCLOUD, tactile_force_field_key
+from cw_client.shared.modalities import POINTCLOUD, tactile_force_field_key
 from cw_server.cli.train import main as cw_train
 from cw_server.cli.train import model_config
 from cw_server.data.collector import CollectConfig, collect

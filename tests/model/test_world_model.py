@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from cw_client.modalities import MODALITY_SPECS, POINTCLOUD, tactile_force_field_key
+from cw_client.shared.modalities import MODALITY_SPECS, POINTCLOUD, tactile_force_field_key
 from cw_server.model.config import FUSIONS, ConfigError, ModelConfig, paper_combinations
 from cw_server.model.losses import sigreg_regulariser, vc_regulariser
 from cw_server.model.world_model import (
@@ -43,7 +43,7 @@ def tiny_pc_ff(**changes) -> ModelConfig:
 
 
 def raw_obs(config: ModelConfig, batch: tuple[int, ...], seed: int = 0) -> dict[str, torch.Tensor]:
-    """Random observations in the raw dtypes of cw_client.modalities."""
+    """Random observations in the raw dtypes of cw_client.shared.modalities."""
     generator = torch.Generator().manual_seed(seed)
     obs = {}
     for key in config.modalities:

@@ -10,7 +10,7 @@ import hashlib
 
 import pytest
 
-from cw_client.protocol import MAX_NESTING, MAX_REQUEST_ELEMENTS, pack, request, unpack
+from cw_client.shared.protocol import MAX_NESTING, MAX_REQUEST_ELEMENTS, pack, request, unpack
 from cw_server.service.replies import CLIENT_REPLIES
 from tests.service.wire import TASK, ZERO, Episode, Raw, expect_error, new_id, raw_msgpack, upload
 

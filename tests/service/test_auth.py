@@ -15,8 +15,8 @@ import pytest
 import zmq.auth
 
 from cw_client.client import Client
-from cw_client.errors import NotFound, ResourceExhausted
-from cw_client.protocol import pack, request
+from cw_client.shared.errors import NotFound, ResourceExhausted
+from cw_client.shared.protocol import pack, request
 from cw_server.cli.main import main as server_cli
 from tests.c_client.test_c_client import cw_episode  # noqa: F401 - the built C client, a fixture
 from tests.js_client.test_js_client import run_episode

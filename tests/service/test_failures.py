@@ -11,7 +11,7 @@ import signal
 
 import pytest
 
-from cw_client.protocol import pack, request, unpack
+from cw_client.shared.protocol import pack, request, unpack
 from tests.live_server import LiveServer
 from tests.service.conftest import Bystander
 from tests.service.wire import (

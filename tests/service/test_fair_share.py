@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from cw_client.protocol import pack, request, unpack
+from cw_client.shared.protocol import pack, request, unpack
 from cw_server.model.onnx.format import ENCODER, PREDICTOR
 from tests.live_server import LiveServer
 from tests.model import onnx_graphs

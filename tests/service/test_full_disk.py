@@ -24,7 +24,7 @@ from pathlib import Path
 
 import pytest
 
-from cw_client.protocol import MAX_ID_CHARS, pack, request
+from cw_client.shared.protocol import MAX_ID_CHARS, pack, request
 from cw_server.service import logs
 from cw_server.service.config import ServerConfig
 from tests.live_server import LiveServer

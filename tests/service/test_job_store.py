@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import json
 
-from cw_client.jsonfile import write_json
-from cw_client.metrics import ERROR_FIELDS, summarise_episodes
+from cw_client.shared.jsonfile import write_json
+from cw_client.shared.metrics import ERROR_FIELDS, summarise_episodes
 from cw_server.eval.store import ResultStore
 from cw_server.service.access import Caller
 from cw_server.service.jobs import DONE, Job, JobQueue

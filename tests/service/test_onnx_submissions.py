@@ -13,8 +13,8 @@ import torch
 from torch import nn
 
 from cw_client.client import Client
-from cw_client.errors import InvalidArgument
 from cw_client.jobs import submit_checkpoint, wait
+from cw_client.shared.errors import InvalidArgument
 from tests.model import onnx_graphs
 
 ROOT = Path(__file__).resolve().parents[2]

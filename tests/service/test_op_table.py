@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cw_client.errors import InvalidArgument
+from cw_client.shared.errors import InvalidArgument
 from cw_server.service.config import ServerConfig
 from cw_server.service.server import Server
 from tests.live_server import free_port

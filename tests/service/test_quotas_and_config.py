@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from cw_client.errors import InvalidArgument, ResourceExhausted
+from cw_client.shared.errors import InvalidArgument, ResourceExhausted
 from cw_server.service.auth import is_loopback
 from cw_server.service.config import ServerConfig, SettingError, load_config
 from cw_server.service.quotas import DAY_S, Quota, Quotas

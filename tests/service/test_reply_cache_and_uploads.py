@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from cw_client.errors import FailedPrecondition, InvalidArgument, NotFound, ReplyEvicted, ResourceExhausted
+from cw_client.shared.errors import FailedPrecondition, InvalidArgument, NotFound, ReplyEvicted, ResourceExhausted
 from cw_server.service.access import Caller
 from cw_server.service.replies import (
     CLIENT_REPLIES,

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cw_client.modalities import POINTCLOUD
+from cw_client.shared.modalities import POINTCLOUD
 from tests.live_server import LiveServer
 from tests.service.wire import Episode
 

@@ -19,9 +19,9 @@ import tracemalloc
 import pytest
 import zmq
 
-from cw_client.errors import ReplyEvicted, error_from_wire
-from cw_client.modalities import ALL_MODALITIES, FRONT, POINTCLOUD, WRIST
-from cw_client.protocol import pack, reply_ok, request, unpack
+from cw_client.shared.errors import ReplyEvicted, error_from_wire
+from cw_client.shared.modalities import ALL_MODALITIES, FRONT, POINTCLOUD, WRIST
+from cw_client.shared.protocol import pack, reply_ok, request, unpack
 from cw_server.service.config import ServerConfig
 from cw_server.service.replies import SESSION_REPLIES, CacheFull, ReplyCache, fingerprint
 from cw_server.service.server import Server

@@ -3,7 +3,7 @@
 Every case asserts the typed error code of its reply (or a clean recovery), that the
 server still answers a fresh socket, and that a bystander session opened on another
 socket is untouched: its t is what it was and its next step advances t by exactly one.
-Messages are built by hand (raw pyzmq + msgpack + cw_client.protocol), because a client
+Messages are built by hand (raw pyzmq + msgpack + cw_client.shared.protocol), because a client
 library refuses to send most of them. Failure and restart cases that need a server of
 their own are in test_failures.py and test_job_durability.py.
 """
@@ -19,8 +19,8 @@ import msgpack
 import numpy as np
 import pytest
 
-from cw_client.checkpoint_archive import canonical_tar
-from cw_client.protocol import MAX_MESSAGE_BYTES, pack, request, unpack
+from cw_client.shared.checkpoint_archive import canonical_tar
+from cw_client.shared.protocol import MAX_MESSAGE_BYTES, pack, request, unpack
 from cw_server.service.replies import SESSION_REPLIES
 from tests.service.wire import (
     BUDGET,

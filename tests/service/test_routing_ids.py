@@ -9,7 +9,7 @@ import zmq
 import zmq.auth
 
 from cw_client.keys import make_curve_client
-from cw_client.protocol import pack, request, unpack
+from cw_client.shared.protocol import pack, request, unpack
 from tests.live_server import LiveServer
 from tests.service.wire import OFFSET, OPEN_TIMEOUT_MS, TASK, new_id
 

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from cw_client.client import Client
-from cw_client.errors import FailedPrecondition, InvalidArgument
 from cw_client.jobs import play_scored
+from cw_client.shared.errors import FailedPrecondition, InvalidArgument
 from cw_server.data.pairs import load_pairs
 from cw_server.paths import REFERENCE_TASK as TASK
 from cw_server.service.config import ServerConfig

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from cw_client.jobs import play_benchmark, submit_checkpoint, wait
-from cw_client.metrics import summarise_episodes
+from cw_client.shared.metrics import summarise_episodes
 from cw_server.paths import REFERENCE_CHECKPOINT, REFERENCE_TASK
 
 SLICE = {"pairs_per_offset": 2, "offsets": [12]}

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from cw_client.protocol import MAX_MESSAGE_BYTES
+from cw_client.shared.protocol import MAX_MESSAGE_BYTES
 from cw_server.cli import serve
 from cw_server.cli.main import main as cw_server
 from cw_server.service.config import SETTINGS, ServerConfig, SettingError, load_config, settings_markdown

@@ -1,7 +1,7 @@
 """Hand-made protocol traffic for the service tests: raw REQ/DEALER sockets, no client library.
 
 The client library refuses to send malformed messages; these helpers send exactly the
-bytes a test asks for, and decode replies with the shared codec (cw_client.protocol).
+bytes a test asks for, and decode replies with the shared codec (cw_client.shared.protocol).
 """
 from __future__ import annotations
 
@@ -13,9 +13,9 @@ from pathlib import Path
 import msgpack
 import zmq
 
-from cw_client.checkpoint_archive import canonical_tar, folder_members
 from cw_client.keys import make_curve_client
-from cw_client.protocol import pack, request, unpack
+from cw_client.shared.checkpoint_archive import canonical_tar, folder_members
+from cw_client.shared.protocol import pack, request, unpack
 
 TASK = "insertion_usb"
 OFFSET = 12  # budget 15 for every pair of this offset

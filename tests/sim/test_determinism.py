@@ -7,7 +7,7 @@ import sys
 
 import numpy as np
 
-from cw_client.modalities import POINTCLOUD, tactile_force_field_key
+from cw_client.shared.modalities import POINTCLOUD, tactile_force_field_key
 from cw_server import make_env
 from cw_server.sim.state import SimState
 from tests.conftest import replay

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cw_client.modalities import FINGERS, tactile_force_field_key
+from cw_client.shared.modalities import FINGERS, tactile_force_field_key
 from cw_server.sim.tactile.force_field import KT, PadForces, TaxelKinematics, penalty_force_field, tacsl_shear
 from tests.sim.conftest import expert_grasp
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cw_client.modalities import POINTCLOUD
+from cw_client.shared.modalities import POINTCLOUD
 from cw_server.sim.framing import pointcloud_counts, task_segments
 from cw_server.sim.observations import POINTCLOUD_CAMERA
 

@@ -18,7 +18,7 @@ from dataclasses import fields, replace
 import numpy as np
 import pytest
 
-from cw_client.modalities import FINGERS, tactile_force_field_key
+from cw_client.shared.modalities import FINGERS, tactile_force_field_key
 from cw_server import make_env
 from cw_server.data.demonstration import expert_until_gripped
 from cw_server.env import ContactWorldEnv

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from cw_client.modalities import (
+from cw_client.shared.modalities import (
     ALL_MODALITIES,
     DEFAULT_MODALITIES,
     MODALITY_SPECS,

@@ -6,7 +6,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from cw_client.modalities import FINGERS, tactile_depth_key, tactile_force_field_key, tactile_rgb_key
+from cw_client.shared.modalities import FINGERS, tactile_depth_key, tactile_force_field_key, tactile_rgb_key
 from cw_server.env import ContactWorldEnv
 from cw_server.sim.frames import frame_pose, rotation_matrix
 from cw_server.tasks.insertion import InsertionTask

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cw_client.modalities import POINTCLOUD, tactile_force_field_key
+from cw_client.shared.modalities import POINTCLOUD, tactile_force_field_key
 from cw_server import make_env
 from cw_server.sim.controller import ActionError
 from cw_server.tasks.registry import TASKS

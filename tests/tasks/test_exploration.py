@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cw_client.modalities import FINGERS, FRONT, WRIST, tactile_force_field_key
+from cw_client.shared.modalities import FINGERS, FRONT, WRIST, tactile_force_field_key
 from cw_server import make_env
 from cw_server.data.experts.base import NoisyExpert
 from cw_server.data.experts.registry import make_expert

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from cw_client.modalities import (
+from cw_client.shared.modalities import (
     ALL_MODALITIES,
     FORCE_FIELD_SHAPE,
     MODALITY_SPECS,

@@ -2,7 +2,7 @@
 
 A folder and the archive `pack_checkpoint` writes from it have the same digest, because
 the folder's digest is computed over the canonical archive's bytes (written by
-`cw_client.checkpoint_archive`, the client's uploader's writer too) without storing them.
+`cw_client.shared.checkpoint_archive`, the client's uploader's writer too) without storing them.
 """
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import os
 import re
 from pathlib import Path
 
-from cw_client.checkpoint_archive import write_canonical_tar
+from cw_client.shared.checkpoint_archive import write_canonical_tar
 from cw_server.model.checkpoint.archive import read_folder_members
 from cw_server.model.checkpoint.errors import ChecksumMismatch
 from cw_server.model.checkpoint.format import DEFAULT_MAX_BYTES, DEFAULT_MAX_CONFIG_BYTES

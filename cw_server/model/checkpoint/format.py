@@ -8,9 +8,9 @@ from __future__ import annotations
 import re
 
 # The member names and their canonical order are the client's, which writes the archive too.
-from cw_client.checkpoint_archive import CONFIG_NAME as CONFIG_NAME
-from cw_client.checkpoint_archive import MEMBERS as MEMBERS
-from cw_client.checkpoint_archive import WEIGHTS_NAME as WEIGHTS_NAME
+from cw_client.shared.checkpoint_archive import CONFIG_NAME as CONFIG_NAME
+from cw_client.shared.checkpoint_archive import MEMBERS as MEMBERS
+from cw_client.shared.checkpoint_archive import WEIGHTS_NAME as WEIGHTS_NAME
 
 FORMAT = "contactworld-checkpoint"
 FORMAT_VERSION = 1

@@ -15,8 +15,8 @@ from typing import Any
 
 import torch
 
-from cw_client.atomic import atomic_write, fsync_directory
-from cw_client.checkpoint_archive import canonical_tar
+from cw_client.shared.atomic import atomic_write, fsync_directory
+from cw_client.shared.checkpoint_archive import canonical_tar
 from cw_server import provenance as software
 from cw_server.model.checkpoint.archive import read_archive, read_folder_members
 from cw_server.model.checkpoint.digest import check_sha256

@@ -17,7 +17,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from cw_client.modalities import MODALITY_SPECS
+from cw_client.shared.modalities import MODALITY_SPECS
 from cw_server import provenance
 from cw_server.model.checkpoint import load_checkpoint
 from cw_server.model.onnx.format import ENCODER, FORMAT, ROLLOUT, write_archive

@@ -36,9 +36,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from cw_client.atomic import atomic_write
-from cw_client.checkpoint_archive import canonical_tar
-from cw_client.modalities import MODALITY_SPECS
+from cw_client.shared.atomic import atomic_write
+from cw_client.shared.checkpoint_archive import canonical_tar
+from cw_client.shared.modalities import MODALITY_SPECS
 from cw_server.model.action_range import ActionRangeError, parse_action_range
 from cw_server.model.checkpoint import (
     CheckpointTooLarge,

@@ -175,7 +175,7 @@ class OnnxWorldModel:
 
     def probe(self, batch: int = 2, horizon: int = 2) -> None:
         """One call of every graph on a small batch of zeros: the declared shapes must hold at run time."""
-        from cw_client.modalities import MODALITY_SPECS
+        from cw_client.shared.modalities import MODALITY_SPECS
 
         obs = {key: torch.zeros((batch, *MODALITY_SPECS[key].shape), dtype=getattr(torch, dtype))
                for key, (_, dtype) in self.config.observations.items()}

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from pybullet_utils.bullet_client import BulletClient
 
-from cw_client.modalities import FORCE_FIELD_SHAPE, TACTILE_IMAGE_SHAPE
+from cw_client.shared.modalities import FORCE_FIELD_SHAPE, TACTILE_IMAGE_SHAPE
 from cw_server.sim.frames import frame_pose, rotation_matrix
 
 

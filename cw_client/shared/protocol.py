@@ -13,7 +13,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from cw_client.errors import FailedPrecondition, InvalidArgument
+from cw_client.shared.errors import FailedPrecondition, InvalidArgument
 
 PROTOCOL_MAJOR = 1
 PROTOCOL_MINOR = 0

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from cw_client.atomic import atomic_write
+from cw_client.shared.atomic import atomic_write
 
 
 def _jsonable(value: Any) -> Any:
@@ -23,5 +23,5 @@ def _jsonable(value: Any) -> Any:
 
 
 def write_json(path: str | os.PathLike, data: Any) -> None:
-    """Replace PATH with DATA as indented JSON, atomically (`cw_client.atomic`)."""
+    """Replace PATH with DATA as indented JSON, atomically (`cw_client.shared.atomic`)."""
     atomic_write(path, (json.dumps(data, indent=2, default=_jsonable) + "\n").encode())

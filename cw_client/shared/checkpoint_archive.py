@@ -3,7 +3,8 @@
 A checkpoint's sha256 is that of its archive; for a folder, that of the archive written
 here: an uncompressed ustar of config.json then model.safetensors with fixed metadata
 (mode 0644, mtime 0, no owner). The client uploads these bytes and the server digests a
-folder through the same function, so both report one sha256 for one checkpoint.
+folder through the same function, so both report one sha256 for one checkpoint;
+`upload_bytes` is what `cw submit` uploads for a path, and what `cw-server validate` checks.
 """
 from __future__ import annotations
 
@@ -56,3 +57,12 @@ def folder_members(path: str | Path) -> dict[str, bytes]:
     if missing:
         raise FileNotFoundError(f"checkpoint folder {path} lacks {missing}")
     return {name: (path / name).read_bytes() for name in MEMBERS}
+
+
+def upload_bytes(path: str | Path) -> bytes:
+    """The bytes to upload for PATH: a checkpoint folder as its canonical archive (so the
+    sha256 is the one the server's results report), or an existing archive file as it is."""
+    path = Path(path)
+    if path.is_file():
+        return path.read_bytes()
+    return canonical_tar(folder_members(path))

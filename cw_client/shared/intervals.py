@@ -15,7 +15,7 @@ the leaderboard's tables, plots and site.
   (the records' `episode`) with replacement, each carrying all of its pairs at every
   offset and every planner seed, recomputes the headline statistic (per seed the
   equal-weight mean over offsets of the success rate, then the mean over seeds, as
-  `cw_client.metrics` computes it) and takes the percentile interval:
+  `cw_client.shared.metrics` computes it) and takes the percentile interval:
   BOOTSTRAP_RESAMPLES resamples from `default_rng(BOOTSTRAP_SEED)`, so the same records
   always give the same interval. A resample in which some offset drew no pair averages
   over the offsets it did draw (only tiny slices have such resamples).

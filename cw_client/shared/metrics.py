@@ -16,7 +16,7 @@ because a few lost objects dominate a mean; and the initial errors beside the fi
 An episode that a simulator fault ended (`sim_fault`) is a failure in every success rate,
 is counted (`sim_faults`), and is left out of the error statistics rather than averaged in.
 The success rate averaged over offsets carries an episode-clustered bootstrap interval
-(`overall.success_interval`, `cw_client.intervals`): pairs of different offsets share
+(`overall.success_interval`, `cw_client.shared.intervals`): pairs of different offsets share
 held-out episodes, so they are resampled together.
 """
 from __future__ import annotations
@@ -26,7 +26,7 @@ from typing import Any, cast
 
 import numpy as np
 
-from cw_client.intervals import interval_block
+from cw_client.shared.intervals import interval_block
 
 FORMAT = "contactworld-metrics/1"
 ERROR_FIELDS = ("object_position_m", "object_orientation_deg", "ee_position_m", "ee_orientation_deg")

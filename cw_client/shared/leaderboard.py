@@ -13,7 +13,7 @@ disagree; `slice_id` is the one name of a slice, the store's and the site's.
 
 Ranks are competition ranks ("1, 1, 3") on (success, hard-pair success): equal numbers get
 the same rank. Beside them each row shows the 95 % episode-clustered bootstrap interval of
-its success (`cw_client.intervals`: pairs of different offsets share held-out episodes)
+its success (`cw_client.shared.intervals`: pairs of different offsets share held-out episodes)
 and its success on contact pairs (those the reach oracle fails; "-" where the pairs carry
 no label). Rows of servers from before the results store lack the slice fields; they
 are listed on a board of their own, as a partial slice of unknown extent.
@@ -27,7 +27,7 @@ import json
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
-from cw_client.vocabulary import Split, SubmissionKind
+from cw_client.shared.vocabulary import Split, SubmissionKind
 
 OFFSET_COLUMNS = ("12", "24", "36", "48")
 PAPER_SLICE = "paper"  # the benchmark's default pair slice (cw_server.data.pairs), what rows without one played
