@@ -1,7 +1,7 @@
 """The reference suite (issue 24): world models of several observations on one task per
 category, trained at one declared scale and scored beside every baseline on the same pairs.
 
-    python benchmarks/study.py benchmarks/study.toml [--stage collect|train|score|all] [--jobs N] [--dry-run]
+    python benchmarks/study.py benchmarks/study.toml [--stage collect|train|score|predict|all] [--jobs N] [--dry-run]
     python benchmarks/study.py benchmarks/study.toml --stage score --trained-only   # partial results
     python benchmarks/study_report.py benchmarks/study.toml                           # the tables
 
@@ -22,12 +22,27 @@ Stages, in order (a stage whose inputs are missing waits for the earlier one):
   score    one `cw-server batch` per pair slice: every trained cell's final checkpoint on its
            task and every built-in baseline on the same pairs, into one results store, each
            task's cells declared one ablation family (so the leaderboard reports the tactile
-           gain between cells that differ only in their observations).
+           gain between cells that differ only in their observations). The models play
+           first (the same batch with no baselines: the same job ids), then the baselines;
+           `[score] baseline_tasks = "all"` plays the baselines on every task of the
+           benchmark, not only the study's, so that the store is the whole dev split's
+           leaderboard (issue 23);
+  predict  latent rollout error (`cw-server prediction-error`) of every trained cell on a
+           held-out dataset of its task (`[predict]`: episodes, horizon, stride), collected
+           from the held-out partition, one JSON file per cell under prediction/;
+  ship     (only when named: it writes into the repository) every cell scored on all of its task's pairs of every slice, copied into the
+           repository as a leaderboard reference entry (`ship_to`, default
+           assets/reference/suite): its checkpoint (at most 4 MB: the wheel carries it),
+           `score_SLICE.json` per slice (the store's summary and its episode records, the
+           actions left out) and `train_command.txt` (the `cw-server train` command that made
+           it); refused, with nothing written, for a checkpoint over the size bound.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import shlex
+import shutil
 import subprocess
 import sys
 import tomllib
@@ -38,9 +53,12 @@ from cw_server.cli.train import add_arguments as add_train_arguments
 from cw_server.data.pairs import PAIR_SLICES
 from cw_server.tasks.registry import TASKS
 
-STAGES = ("collect", "train", "score")
-SPEC_KEYS = {"root", "tasks", "observations", "seeds", "extra_cells", "train", "score"}
-SCORE_KEYS = {"slices", "baselines", "envs", "threads", "seeds", "pairs_per_offset"}
+STAGES = ("collect", "train", "score", "predict", "ship")
+SPEC_KEYS = {"root", "tasks", "observations", "seeds", "extra_cells", "train", "score", "predict", "ship_to"}
+SHIP_LIMIT_BYTES = 4 * 1024 * 1024  # per shipped checkpoint (issue 24): the wheel carries every one
+CHECKPOINT_FILES = ("config.json", "model.safetensors")
+SCORE_KEYS = {"slices", "baselines", "baseline_tasks", "envs", "threads", "seeds", "pairs_per_offset"}
+PREDICT_DEFAULTS = {"episodes": 10, "horizon": 12, "stride": 4}
 RUN_TRAIN_KEYS = {"data", "modalities", "out", "seed"}  # set per cell by the driver, not by [train]
 
 
@@ -66,9 +84,18 @@ class Study:
     cells: tuple[Cell, ...]
     train: dict[str, object]
     score: dict[str, object]
+    predict: dict[str, int]
+    ship_to: Path
 
     def data(self, task: str) -> Path:
         return self.root / "data" / task
+
+    def heldout(self, task: str) -> Path:
+        """The held-out demonstrations the rollout errors are measured on (never trained on)."""
+        return self.root / "heldout" / task
+
+    def prediction(self, cell: Cell) -> Path:
+        return self.root / "prediction" / f"{cell.name}.json"
 
     def run(self, cell: Cell) -> Path:
         return self.root / "runs" / cell.name
@@ -125,7 +152,16 @@ def load_study(path: Path) -> Study:
     for pair_slice in score.get("slices", ["paper"]):
         if pair_slice not in PAIR_SLICES:
             raise StudyError(f"{path}: no pair slice {pair_slice!r}; slices: {list(PAIR_SLICES)}")
-    study = Study((path.parent / spec.get("root", "study")).resolve(), demonstrations, tuple(cells), train, score)
+    if score.get("baseline_tasks", "study") not in ("study", "all"):
+        raise StudyError(f"{path}: [score] baseline_tasks must be \"study\" or \"all\"; got {score['baseline_tasks']!r}")
+    predict = {**PREDICT_DEFAULTS, **spec.get("predict", {})}
+    unknown = set(predict) - set(PREDICT_DEFAULTS)
+    if unknown:
+        raise StudyError(f"{path}: unknown [predict] keys {sorted(unknown)}; known: {sorted(PREDICT_DEFAULTS)}")
+    if any(not isinstance(v, int) or isinstance(v, bool) or v < 1 for v in predict.values()):
+        raise StudyError(f"{path}: [predict] values must be positive integers; got {predict}")
+    study = Study((path.parent / spec.get("root", "study")).resolve(), demonstrations, tuple(cells), train, score,
+                  predict, (path.parent / spec.get("ship_to", "../assets/reference/suite")).resolve())
     for cell in study.cells:  # `cw-server train`'s own parser judges every cell's options now
         parser = argparse.ArgumentParser(prog="cw-server train", exit_on_error=False)
         add_train_arguments(parser)
@@ -147,15 +183,18 @@ def train_arguments(study: Study, cell: Cell) -> list[str]:
             "--seed", str(cell.seed), *_flags(study.train)]
 
 
-def batch_spec(study: Study, pair_slice: str) -> str:
-    """The TOML of one `cw-server batch` over the study's trained cells and the baselines."""
+def batch_spec(study: Study, pair_slice: str, *, with_baselines: bool = True) -> str:
+    """The TOML of one `cw-server batch` over the study's trained cells and the baselines
+    (none with `with_baselines=False`: the same batch name, hence the same job ids, so the
+    full spec later resumes those jobs and adds the baselines')."""
     score = study.score
-    lines = [f'name = "study-{pair_slice}"', f"tasks = {list(study.demonstrations)!r}".replace("'", '"'),
+    tasks = '"all"' if score.get("baseline_tasks") == "all" else repr(list(study.demonstrations)).replace("'", '"')
+    baselines = score.get("baselines", "all") if with_baselines else []
+    lines = [f'name = "study-{pair_slice}"', f"tasks = {tasks}",
              f'pair_slice = "{pair_slice}"', f"seeds = {list(score.get('seeds', [0]))}",
              f"envs = {int(score.get('envs', 2))}", f"threads = {int(score.get('threads', 1))}",
              *([f"pairs_per_offset = {int(score['pairs_per_offset'])}"] if "pairs_per_offset" in score else []),
-             'baselines = "all"' if score.get("baselines", "all") == "all"
-             else "baselines = " + repr(list(score["baselines"])).replace("'", '"')]
+             'baselines = "all"' if baselines == "all" else "baselines = " + repr(list(baselines)).replace("'", '"')]
     for cell in study.cells:
         lines += ["", "[[checkpoints]]", f'path = "{study.final_checkpoint(cell)}"', f'name = "{cell.name}"',
                   f'tasks = ["{cell.task}"]', f'family = "study-{cell.task}-s{cell.seed}"']
@@ -216,12 +255,90 @@ def score(study: Study, jobs: int, dry_run: bool, trained_only: bool = False) ->
             return
         study = replace(study, cells=cells, demonstrations={task: count for task, count in study.demonstrations.items()
                                                             if any(c.task == task for c in cells)})
-    for pair_slice in study.score.get("slices", ["paper"]):
-        spec = study.root / f"batch_{pair_slice}.toml"
-        if not dry_run:
-            spec.parent.mkdir(parents=True, exist_ok=True)
-            spec.write_text(batch_spec(study, pair_slice))
-        _run_all([[*_cw_server(), "batch", str(spec), "--state-dir", str(study.root / "state")]], 1, dry_run)
+    slices = study.score.get("slices", ["paper"])
+    for with_baselines in (False, True):  # every slice's models first, then the baselines
+        for pair_slice in slices:
+            spec = study.root / f"batch_{pair_slice}{'' if with_baselines else '_models'}.toml"
+            if not dry_run:
+                spec.parent.mkdir(parents=True, exist_ok=True)
+                spec.write_text(batch_spec(study, pair_slice, with_baselines=with_baselines))
+            _run_all([[*_cw_server(), "batch", str(spec), "--state-dir", str(study.root / "state")]], 1, dry_run)
+
+
+def predict(study: Study, jobs: int, dry_run: bool) -> None:
+    """Held-out demonstrations of every task with a trained cell, then each trained cell's
+    rollout errors on them; a cell whose JSON exists is done. The JSON is written beside
+    and renamed into place, so a stop never leaves a partial file that reads as done."""
+    trained = [cell for cell in study.cells if study.final_checkpoint(cell).exists()]
+    tasks = dict.fromkeys(cell.task for cell in trained)
+    _run_all([[*_cw_server(), "collect", "--task", task, "--episodes", str(study.predict["episodes"]),
+               "--partition", "heldout", "--modalities", observations_of(study, task),
+               "--out", str(study.heldout(task)), "--quiet"] for task in tasks], jobs, dry_run)
+    for cell in trained:
+        target = study.prediction(cell)
+        if target.exists():
+            print(f"{cell.name}: rollout errors measured")
+            continue
+        command = [*_cw_server(), "prediction-error", str(study.final_checkpoint(cell)),
+                   "--data", str(study.heldout(cell.task)), "--json",
+                   *(f"--{key}={value}" for key, value in study.predict.items())]
+        print("$ " + shlex.join(command), flush=True)
+        if dry_run:
+            continue
+        result = subprocess.run(command, stdout=subprocess.PIPE, text=True, check=True)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        partial = target.with_suffix(".partial")
+        partial.write_text(result.stdout)
+        partial.replace(target)
+
+
+def _scored_slices(study: Study, cell: Cell) -> dict[str, dict] | None:
+    """slice -> the store's summary of the cell's job on it, episodes included (actions left
+    out); None unless every slice of the study is finished on every pair the study plays
+    (all of them, unless its [score] declares pairs_per_offset)."""
+    from cw_server.eval.store import ResultStore  # the server's store: only when shipping
+
+    found: dict[str, dict] = {}
+    whole = "pairs_per_offset" not in study.score
+    with ResultStore.in_state_dir(study.root / "state") as store:
+        for row in store.entries():
+            if row["name"] == cell.name and row["task"] == cell.task and (row["full"] or not whole):
+                summary = store.summary(row["job"])
+                if summary is not None:
+                    episodes = [{k: v for k, v in e.items() if k != "actions"} for e in store.episodes(row["job"])]
+                    found[str(summary.get("benchmark", {}).get("pair_slice", "paper"))] = {**summary,
+                                                                                          "episodes": episodes}
+    wanted = list(study.score.get("slices", ["paper"]))
+    return {s: found[s] for s in wanted} if all(s in found for s in wanted) else None
+
+
+def ship(study: Study, jobs: int, dry_run: bool) -> None:
+    """Copy every fully scored cell into `study.ship_to` (folder swapped in whole)."""
+    for cell in study.cells:
+        checkpoint = study.final_checkpoint(cell)
+        scores = _scored_slices(study, cell) if checkpoint.exists() else None
+        if scores is None:
+            print(f"{cell.name}: not scored on every pair of every slice yet; not shipped")
+            continue
+        size = sum((checkpoint / name).stat().st_size for name in CHECKPOINT_FILES)
+        if size > SHIP_LIMIT_BYTES:
+            raise StudyError(f"{cell.name}: checkpoint is {size} bytes, over the {SHIP_LIMIT_BYTES} shipped per entry")
+        target = study.ship_to / cell.name
+        print(f"{cell.name}: shipping {size / 1e6:.2f} MB to {target}")
+        if dry_run:
+            continue
+        staging = target.with_name(target.name + ".partial")
+        shutil.rmtree(staging, ignore_errors=True)
+        (staging / "checkpoint").mkdir(parents=True)
+        for name in CHECKPOINT_FILES:
+            shutil.copyfile(checkpoint / name, staging / "checkpoint" / name)
+        for pair_slice, summary in scores.items():
+            (staging / f"score_{pair_slice}.json").write_text(json.dumps(summary, indent=1, sort_keys=True) + "\n")
+        command = ["cw-server", "train", *train_arguments(study, cell)]
+        (staging / "train_command.txt").write_text(shlex.join(command) + "\n")
+        if target.exists():
+            shutil.rmtree(target)
+        staging.replace(target)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -238,11 +355,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         study = load_study(args.spec)
         print(f"study in {study.root}: {len(study.cells)} cells on {len(study.demonstrations)} tasks")
-        for stage in STAGES if args.stage == "all" else (args.stage,):
+        for stage in [s for s in STAGES if s != "ship"] if args.stage == "all" else (args.stage,):
             if stage == "score":
                 score(study, args.jobs, args.dry_run, args.trained_only)
             else:
-                {"collect": collect, "train": train}[stage](study, args.jobs, args.dry_run)
+                {"collect": collect, "train": train, "predict": predict,
+                 "ship": ship}[stage](study, args.jobs, args.dry_run)
     except (StudyError, KeyError, TypeError) as error:
         print(f"study: {error}", file=sys.stderr)
         return 2

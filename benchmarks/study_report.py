@@ -12,7 +12,12 @@ baseline per pair slice) and prints, per slice, in markdown:
   * the tactile gain: point cloud + force field minus point cloud of the same task and
     seed, per offset (the paper: +2.3 points at 12 steps to +4.5 at 48), with the number of
     pairs both played;
-  * the seed spread where a cell has a second seed.
+  * the seed spread where a cell has a second seed;
+  * the latent rollout errors (`predict` stage: `cw-server prediction-error` on held-out
+    demonstrations): per cell, the error with the recorded actions at a few horizons and
+    its ratio to the error with random actions. Latents of different models are different
+    spaces, so raw errors compare only within a model; the ratio (how much the recorded
+    actions help the prediction) compares across models, vision-only against tactile.
 A cell or baseline not scored yet prints as "-", so the tables show a study in progress.
 Every figure is recomputed here from the entries' episode records (successes over
 episodes), not read from a summary.
@@ -20,6 +25,7 @@ episodes), not read from a summary.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from collections.abc import Iterable
 from pathlib import Path
@@ -156,6 +162,25 @@ def seed_spread(study: Study, entries: list[Entry], pair_slice: str) -> list[str
     return lines
 
 
+def rollout_table(study: Study) -> list[str]:
+    """Each cell's measured rollout errors: MSE with the recorded actions at k = 1, the
+    middle and the last horizon step, each with its ratio to the random actions' MSE."""
+    lines = []
+    for cell in study.cells:
+        path = study.prediction(cell)
+        if not path.exists():
+            continue
+        errors = json.loads(path.read_text())
+        horizon, true, random = errors["horizon"], errors["mse"]["true"], errors["mse"]["random"]
+        steps = sorted({1, (horizon + 1) // 2, horizon})
+        if not lines:
+            lines = ["| cell | windows | " + " | ".join(f"k={k}: true (true/random)" for k in steps) + " |",
+                     "| --- | ---: |" + " ---: |" * len(steps)]
+        cells = " | ".join(f"{true[k - 1]:.4f} ({true[k - 1] / random[k - 1]:.2f})" for k in steps)
+        lines.append(f"| {cell.name} | {errors['windows']} | {cells} |")
+    return lines
+
+
 def report(study: Study) -> str:
     loaded = load_store(study.root / "state")
     entries = loaded.entries
@@ -176,6 +201,11 @@ def report(study: Study) -> str:
         spread = seed_spread(study, entries, pair_slice)
         if spread:
             out += ["", f"Seed spread, `{pair_slice}` slice:", *spread]
+    rollouts = rollout_table(study)
+    if rollouts:
+        out += ["", "### Latent rollout error on held-out demonstrations (MSE per latent dimension; "
+                    "in brackets its ratio to random actions': lower means the model uses its actions)", "",
+                *rollouts]
     return "\n".join(out) + "\n"
 
 

@@ -26,6 +26,14 @@ def test_all_or_nothing_of_one_episode_by_hand():
     assert high == 1.0 and low == pytest.approx(5 / (5 + z2))
 
 
+def test_all_or_nothing_bounds_are_exact_at_every_count():
+    # rounding in centre - half used to leave low = 3e-17 at 0 of 7 (and high 1 - 1e-16 at 10
+    # of 10): an interval that excludes the observed rate, which the site's plots refused
+    for trials in range(1, 300):
+        assert wilson_interval(0, trials)[0] == 0.0
+        assert wilson_interval(trials, trials)[1] == 1.0
+
+
 def test_half_of_a_hundred_by_hand():
     # centre 0.5; half width z / (1 + z2/n) * sqrt(p (1 - p) / n + z2 / (4 n^2)) = 0.09617
     z = 1.959963984540054
