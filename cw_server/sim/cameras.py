@@ -7,6 +7,7 @@ software (benchmarks/RESULTS.md).
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,18 +54,41 @@ class CameraImage:
 AMBIENT, DIFFUSE = 0.6, 0.35
 
 
+@dataclass(frozen=True)
+class HiddenLink:
+    """A link (-1: the base) left out of a render, and the one colour all its visual shapes
+    have (put back after the render)."""
+
+    body: int
+    link: int
+    rgba: tuple[float, float, float, float]
+
+
 def render(client: BulletClient, spec: CameraSpec, pose: CameraPose, with_depth: bool,
-           light_color: tuple[float, float, float] = (1.0, 1.0, 1.0), with_segmentation: bool = False) -> CameraImage:
-    """Render one frame; depth is linearised and the segmentation mask made only when requested."""
+           light_color: tuple[float, float, float] = (1.0, 1.0, 1.0), with_segmentation: bool = False,
+           hidden: Sequence[HiddenLink] = ()) -> CameraImage:
+    """Render one frame; depth is linearised and the segmentation mask made only when requested.
+
+    `hidden` links are left out of this frame only: TinyRenderer skips a shape whose alpha
+    is 0 before rasterising it (pixel fill is most of a render's cost), and every other
+    triangle's pixels come out as they would with the link drawn, except where the link
+    itself is the nearest surface. Their colours are put back before this returns.
+    """
     view = client.computeViewMatrix(pose.eye, pose.target, pose.up)
     projection = spec.projection_matrix(client)
     flags = client.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX if with_segmentation else client.ER_NO_SEGMENTATION_MASK
-    _, _, rgba, depth, segmentation = client.getCameraImage(
-        spec.width, spec.height, viewMatrix=view, projectionMatrix=projection,
-        renderer=client.ER_TINY_RENDERER, flags=flags,
-        lightDirection=[0.4, -0.3, 1.0], lightColor=list(light_color), shadow=0,
-        lightAmbientCoeff=AMBIENT * float(np.mean(light_color)), lightDiffuseCoeff=DIFFUSE,
-    )
+    for item in hidden:
+        client.changeVisualShape(item.body, item.link, rgbaColor=[*item.rgba[:3], 0.0])
+    try:
+        _, _, rgba, depth, segmentation = client.getCameraImage(
+            spec.width, spec.height, viewMatrix=view, projectionMatrix=projection,
+            renderer=client.ER_TINY_RENDERER, flags=flags,
+            lightDirection=[0.4, -0.3, 1.0], lightColor=list(light_color), shadow=0,
+            lightAmbientCoeff=AMBIENT * float(np.mean(light_color)), lightDiffuseCoeff=DIFFUSE,
+        )
+    finally:
+        for item in hidden:
+            client.changeVisualShape(item.body, item.link, rgbaColor=list(item.rgba))
     rgba = np.asarray(rgba, dtype=np.uint8).reshape(spec.height, spec.width, 4)
     linear = None
     if with_depth:

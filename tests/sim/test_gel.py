@@ -63,3 +63,27 @@ def test_boxes_beyond_reach_are_skipped_but_nearer_ones_are_not():
     assert np.isinf(cast_rays(xs, ys, np.zeros(3), np.eye(3), [box], SPEC, False, reach=0.002).distance).all()
     np.testing.assert_allclose(cast_rays(xs, ys, np.zeros(3), np.eye(3), [box], SPEC, False, reach=0.004).distance,
                                0.003)
+
+
+def _about_x(degrees: float) -> np.ndarray:
+    a = np.deg2rad(degrees)
+    return np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+
+
+def test_the_depth_cast_skips_boxes_its_rays_cannot_enter_within_reach_and_the_indentation_stays():
+    xs, ys = SPEC.grid((32, 24))
+    near = _box([0.001, 0.0, SPEC.surface_distance + 0.0008], [0.004, 0.004, 0.001], _about_y(30.0))  # 0.2 mm in
+    # A tilted floor, like the room's seen from a pad: its footprint covers the pad and the
+    # rays meet it, but a metre away.
+    floor = _box([0.0, -0.6, 0.3], [2.0, 0.05, 2.0], _about_x(-30.0))
+    behind = _box([0.0, 0.0, -0.01], [0.02, 0.02, 0.002])  # wholly behind the rays' start
+    reach = 0.002
+    everything = cast_rays(xs, ys, np.zeros(3), np.eye(3), [floor, near, behind], SPEC, True, reach=reach)
+    assert (everything.shape_index == 0).any(), "with normals every box any ray meets is kept"
+    alone = cast_rays(xs, ys, np.zeros(3), np.eye(3), [near], SPEC, False, reach=reach)
+    depth = cast_rays(xs, ys, np.zeros(3), np.eye(3), [floor, near, behind], SPEC, False, reach=reach)
+    assert set(np.unique(depth.shape_index)) == {-1, 1}, "the depth cast skips the floor and the box behind"
+    indentation = np.clip(reach - depth.distance, 0.0, None)
+    np.testing.assert_array_equal(indentation, np.clip(reach - alone.distance, 0.0, None))
+    pressed = everything.shape_index == 1
+    np.testing.assert_array_equal(everything.distance[pressed], depth.distance[pressed])

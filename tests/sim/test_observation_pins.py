@@ -31,6 +31,10 @@ import pytest
 from cw_client.shared.modalities import ALL_MODALITIES, POINTCLOUD, tactile_force_field_key
 from cw_server import make_env
 from cw_server.data.demonstration import expert_until_gripped
+from cw_server.sim.cameras import render
+from cw_server.sim.observations import POINTCLOUD_CAMERA
+from cw_server.sim.pointcloud import _farthest_points, _row_positions, sample_pointcloud
+from cw_server.tasks.registry import TASKS as ALL_TASKS
 
 PINS = Path(__file__).with_name("observation_pins.json")
 TASKS = ("disassembly_barbed_spike", "insertion_usb", "exploration_sorting_dim", "screwing_nut")
@@ -130,6 +134,40 @@ def test_pins_cover_all_six_modalities_in_contact():
     assert all(obs[tactile_force_field_key("right")] != untouched for obs in grasp), "the grasp presses the pads"
     subset = pinned[f"{SUBSET_TASK}/reset/subset"]
     assert all(s == {key: full[key] for key in SUBSET} for s, full in zip(subset, reset, strict=True))
+
+
+def test_the_point_cloud_render_leaves_out_only_what_the_crop_cannot_see_in_every_task():
+    for task_id in ALL_TASKS:
+        env = make_env(task_id, modalities=(POINTCLOUD,))
+        try:
+            obs, _ = env.reset(seed=RESET_SEED)
+            world = env.world
+            left_out = env.suite.pointcloud_scenery(world)
+            assert {(world.table, -1), (world.room, -1), (world.robot.body, -1)} <= {(h.body, h.link) for h in left_out}
+            for step, action in enumerate(_actions(env, 1, grip=False)):
+                if step:
+                    obs = env.step(action)[0]
+                full = render(world.client, POINTCLOUD_CAMERA, env.suite.front_pose, with_depth=True,
+                              light_color=world.scene.light_color)
+                np.testing.assert_array_equal(obs[POINTCLOUD], sample_pointcloud(full, POINTCLOUD_CAMERA,
+                                                                                 env.suite.workspace), task_id)
+            again = render(world.client, POINTCLOUD_CAMERA, env.suite.front_pose, with_depth=True,
+                           light_color=world.scene.light_color)
+            np.testing.assert_array_equal(again.rgb, full.rgb, "colours put back after the render")
+        finally:
+            env.close()
+
+
+def test_farthest_points_are_found_by_their_carried_row_numbers_or_by_the_old_search():
+    points = np.random.default_rng(0).uniform(-0.1, 0.1, size=(3000, 3))
+    import open3d
+    picked = np.asarray(open3d.geometry.PointCloud(open3d.utility.Vector3dVector(points))
+                        .farthest_point_down_sample(1024, 0).points)
+    np.testing.assert_array_equal(_farthest_points(points), _row_positions(points, picked))
+    points[7] = points[2900]  # a repeated point: the row search decides, as before
+    picked = np.asarray(open3d.geometry.PointCloud(open3d.utility.Vector3dVector(points))
+                        .farthest_point_down_sample(1024, 0).points)
+    np.testing.assert_array_equal(_farthest_points(points), _row_positions(points, picked))
 
 
 if __name__ == "__main__" and sys.argv[1:] == ["--write"]:

@@ -61,8 +61,10 @@ class BoxShape:
     half_extents: np.ndarray  # (3,)
 
     def corners(self) -> np.ndarray:
-        signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
-        return self.center + (signs * self.half_extents) @ self.rotation.T
+        return self.center + (_CORNER_SIGNS * self.half_extents) @ self.rotation.T
+
+
+_CORNER_SIGNS = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T  # (8, 3)
 
 
 def box_shapes(client: BulletClient, body: int, link: int) -> list[BoxShape]:
@@ -101,17 +103,26 @@ def cast_rays(
     All rays share one direction and their origins form a regular grid, so each slab
     parameter is an affine function of the cell's (x, y): it is evaluated on 2-D arrays,
     one box axis at a time, only over the pixels under the box's footprint. Boxes lying
-    wholly farther than `reach` beyond the sensing surface are skipped: they cannot indent
-    the gel (in a grasp this drops the opposite finger and the parts behind the object).
+    wholly farther than `reach` beyond the sensing surface, or wholly behind the rays'
+    start, are skipped: they cannot indent the gel (in a grasp this drops the opposite
+    finger and the parts behind the object).
+
+    Without normals (the depth image) a box is also skipped when it misses the slab of
+    space the rays cross up to `reach` (tested in the box's own frame: the room's floor and
+    walls, which a pad's neighbourhood query returns whole), so distances of `reach` or
+    more may read +inf there: the indentation, `reach - distance` clipped at 0, is the
+    same. With normals every box that any ray hits is kept, at any distance: the force
+    field reads which box each taxel's ray meets even where nothing presses.
     """
     shape = (len(ys), len(xs))
     distance = np.full(shape, np.inf)
     index = np.full(shape, -1, dtype=np.int64)
     normal = np.zeros(shape + (3,)) if with_normals else None
     start_z = spec.surface_distance - spec.ray_backoff
+    slab = _ray_slab(xs, ys, start_z, spec.surface_distance + reach) if not with_normals else None
     for k, box in enumerate(shapes):
         corners = (box.corners() - camera_position) @ camera_rotation  # in the camera frame
-        if corners[:, 2].min() - spec.surface_distance > reach:
+        if corners[:, 2].min() - spec.surface_distance > reach or corners[:, 2].max() < start_z - _BEHIND:
             continue
         cols = _index_range(xs, corners[:, 0].min(), corners[:, 0].max())
         rows = _index_range(ys, corners[:, 1].min(), corners[:, 1].max())
@@ -119,7 +130,14 @@ def cast_rays(
             continue
         center = camera_rotation.T @ (box.center - camera_position)
         axes = camera_rotation.T @ box.rotation  # box axes (columns) in the camera frame
+        if slab is not None and _misses(slab, center, axes, box.half_extents):
+            continue
         gx, gy = xs[cols][None, :], ys[rows][:, None]
+        window = (rows, cols)
+        if normal is None:
+            _nearest_entry(gx, gy, center, axes, box.half_extents, start_z, spec.ray_backoff, k,
+                           distance[window], index[window])
+            continue
         t_low = np.full((rows.stop - rows.start, cols.stop - cols.start), -np.inf)
         t_high = np.full_like(t_low, np.inf)
         entry_axis = np.zeros(t_low.shape, dtype=np.int64)
@@ -139,15 +157,66 @@ def cast_rays(
             t_high = np.minimum(t_high, np.maximum(t1, t2))
         hit = (t_low <= t_high) & (t_high > 0.0)
         t_entry = np.where(hit, t_low, np.inf) - spec.ray_backoff
-        window = (rows, cols)
         closer = t_entry < distance[window]
         distance[window] = np.where(closer, t_entry, distance[window])
         index[window] = np.where(closer, k, index[window])
-        if normal is not None:
-            # Outward normal of the entered face: against the ray along that box axis.
-            faces = -np.sign(axes[2])[:, None] * box.rotation.T  # (3 axes, xyz world)
-            normal[window] = np.where(closer[..., None], faces[entry_axis], normal[window])
+        # Outward normal of the entered face: against the ray along that box axis.
+        faces = -np.sign(axes[2])[:, None] * box.rotation.T  # (3 axes, xyz world)
+        normal[window] = np.where(closer[..., None], faces[entry_axis], normal[window])
     return RayHits(distance=distance, shape_index=index, normal=normal)
+
+
+_BEHIND = 1e-9  # m: a box this far behind the rays' start cannot round into a hit
+
+
+def _nearest_entry(gx: np.ndarray, gy: np.ndarray, center: np.ndarray, axes: np.ndarray, half_extents: np.ndarray,
+                   start_z: float, backoff: float, k: int, distance: np.ndarray, index: np.ndarray) -> None:
+    """One box's slab test over a window, written into `distance` and `index` (views) where
+    it is nearer: the arithmetic of the normals path in `cast_rays`, in place. The entry
+    parameter is the running maximum of the slabs' near ends: where(entering > t_low) and
+    maximum agree on every finite value (a signed zero may differ, and is lost when the
+    backoff is subtracted)."""
+    t_low = np.full(distance.shape, -np.inf)
+    t_high = np.full(distance.shape, np.inf)
+    origin, t1 = np.empty_like(t_low), np.empty_like(t_low)
+    for axis in range(3):
+        a = axes[:, axis]
+        np.add(a[0] * (gx - center[0]), a[1] * (gy - center[1]), out=origin)
+        origin += a[2] * (start_z - center[2])
+        half = half_extents[axis]
+        if abs(a[2]) <= 1e-12:  # ray parallel to this slab: inside it or missing the box
+            np.abs(origin, out=origin)
+            t_low[origin > half] = np.inf
+            continue
+        np.subtract(-half, origin, out=t1)
+        t1 /= a[2]
+        np.subtract(half, origin, out=origin)
+        origin /= a[2]  # now t2
+        t_low = np.maximum(t_low, np.minimum(t1, origin), out=t_low)
+        np.minimum(t_high, np.maximum(t1, origin, out=t1), out=t_high)
+    missed = (t_low > t_high) | (t_high <= 0.0)
+    t_low -= backoff
+    t_low[missed] = np.inf
+    closer = t_low < distance
+    np.copyto(distance, t_low, where=closer)
+    index[closer] = k
+
+
+def _ray_slab(xs: np.ndarray, ys: np.ndarray, start_z: float, end_z: float) -> np.ndarray | None:
+    """(8, 3) corners, camera frame, of the box the rays cross from their start to `end_z`
+    (None when that is unbounded)."""
+    if not np.isfinite(end_z):
+        return None
+    return np.array([[x, y, z] for x in (xs[0], xs[-1]) for y in (ys[0], ys[-1]) for z in (start_z, end_z)])
+
+
+def _misses(slab: np.ndarray | None, center: np.ndarray, axes: np.ndarray, half_extents: np.ndarray) -> bool:
+    """Whether the rays' slab lies wholly outside the box along one of the box's axes (with
+    1 um to spare, far above the rounding of the slab test)."""
+    if slab is None:
+        return False
+    local = (slab - center) @ axes  # corners in the box frame
+    return bool(np.any(local.min(axis=0) > half_extents + 1e-6) or np.any(local.max(axis=0) < -half_extents - 1e-6))
 
 
 def _index_range(centres: np.ndarray, low: float, high: float) -> slice | None:
