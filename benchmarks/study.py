@@ -30,12 +30,13 @@ Stages, in order (a stage whose inputs are missing waits for the earlier one):
   predict  latent rollout error (`cw-server prediction-error`) of every trained cell on a
            held-out dataset of its task (`[predict]`: episodes, horizon, stride), collected
            from the held-out partition, one JSON file per cell under prediction/;
-  ship     (only when named: it writes into the repository) every cell scored on all of its task's pairs of every slice, copied into the
-           repository as a leaderboard reference entry (`ship_to`, default
-           assets/reference/suite): its checkpoint (at most 4 MB: the wheel carries it),
-           `score_SLICE.json` per slice (the store's summary and its episode records, the
-           actions left out) and `train_command.txt` (the `cw-server train` command that made
-           it); refused, with nothing written, for a checkpoint over the size bound.
+  ship     (only when named: it writes into the repository) every cell scored on all of
+           its task's pairs of every slice, copied into the repository as a leaderboard
+           reference entry (`ship_to`, default assets/reference/suite): its checkpoint (at
+           most 4 MB: the wheel carries it), `score_SLICE.json` per slice (the store's
+           summary and its episode records, the actions left out) and `train_command.txt`
+           (the `cw-server train` command that made it), and the suite's README index;
+           refused, with nothing written, for a checkpoint over the size bound.
 """
 from __future__ import annotations
 
@@ -153,7 +154,8 @@ def load_study(path: Path) -> Study:
         if pair_slice not in PAIR_SLICES:
             raise StudyError(f"{path}: no pair slice {pair_slice!r}; slices: {list(PAIR_SLICES)}")
     if score.get("baseline_tasks", "study") not in ("study", "all"):
-        raise StudyError(f"{path}: [score] baseline_tasks must be \"study\" or \"all\"; got {score['baseline_tasks']!r}")
+        raise StudyError(f"{path}: [score] baseline_tasks must be \"study\" or \"all\"; "
+                         f"got {score['baseline_tasks']!r}")
     predict = {**PREDICT_DEFAULTS, **spec.get("predict", {})}
     unknown = set(predict) - set(PREDICT_DEFAULTS)
     if unknown:
@@ -299,12 +301,12 @@ def _scored_slices(study: Study, cell: Cell) -> dict[str, dict] | None:
     from cw_server.eval.store import ResultStore  # the server's store: only when shipping
 
     found: dict[str, dict] = {}
-    whole = "pairs_per_offset" not in study.score
-    with ResultStore.in_state_dir(study.root / "state") as store:
+    played = study.score.get("pairs_per_offset")  # None: every pair of the slice (the store's `full`
+    with ResultStore.in_state_dir(study.root / "state") as store:  # is the paper slice's alone)
         for row in store.entries():
-            if row["name"] == cell.name and row["task"] == cell.task and (row["full"] or not whole):
+            if row["name"] == cell.name and row["task"] == cell.task:
                 summary = store.summary(row["job"])
-                if summary is not None:
+                if summary is not None and summary["benchmark"].get("pairs_per_offset") == played:
                     episodes = [{k: v for k, v in e.items() if k != "actions"} for e in store.episodes(row["job"])]
                     found[str(summary.get("benchmark", {}).get("pair_slice", "paper"))] = {**summary,
                                                                                           "episodes": episodes}
@@ -333,12 +335,46 @@ def ship(study: Study, jobs: int, dry_run: bool) -> None:
         for name in CHECKPOINT_FILES:
             shutil.copyfile(checkpoint / name, staging / "checkpoint" / name)
         for pair_slice, summary in scores.items():
-            (staging / f"score_{pair_slice}.json").write_text(json.dumps(summary, indent=1, sort_keys=True) + "\n")
-        command = ["cw-server", "train", *train_arguments(study, cell)]
+            (staging / f"score_{pair_slice}.json").write_text(
+                json.dumps(summary, separators=(",", ":"), sort_keys=True) + "\n")
+        # the command as run, its paths relative to the folder holding the study's root
+        relative = (argument.replace(f"{study.root.parent}/", "") for argument in train_arguments(study, cell))
+        command = ["cw-server", "train", *relative]
         (staging / "train_command.txt").write_text(shlex.join(command) + "\n")
         if target.exists():
             shutil.rmtree(target)
         staging.replace(target)
+    if not dry_run and study.ship_to.is_dir():
+        (study.ship_to / "README.md").write_text(suite_readme(study.ship_to))
+
+
+def _average_success(score: dict) -> float:
+    """The paper's headline from the records: the offsets' success rates, equally weighted."""
+    offsets = sorted({e["offset"] for e in score["episodes"]})
+    rates = [sum(bool(e["success"]) for e in score["episodes"] if e["offset"] == o)
+             / sum(1 for e in score["episodes"] if e["offset"] == o) for o in offsets]
+    return 100 * sum(rates) / len(rates)
+
+
+def suite_readme(folder: Path) -> str:
+    """The index of every shipped entry in `folder`, recomputed from its files."""
+    lines = ["# Reference suite (issue 24): the study's world models as leaderboard entries", "",
+             "Written by `python benchmarks/study.py benchmarks/study.toml --stage ship` (do not edit:",
+             "the next ship rewrites it). Each folder: `checkpoint/` (config.json + model.safetensors),",
+             "`score_paper.json` and `score_contact.json` (the results store's summary of its `cw-server",
+             "batch` job on every pair of that slice, with the episode records, actions left out) and",
+             "`train_command.txt` (run from the folder that holds the study's root). Score one again:",
+             "`cw-server evaluate --checkpoint assets/reference/suite/CELL/checkpoint --task TASK`;",
+             "its ONNX export: `cw-server export-onnx --checkpoint .../checkpoint --out CELL.onnx.tar`",
+             "(tests/model/test_reference_suite.py replays recorded episodes with both).", "",
+             "| entry | MB | paper slice, success % | contact slice, success % |", "| --- | ---: | ---: | ---: |"]
+    for entry in sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.endswith(".partial")):
+        size = sum(f.stat().st_size for f in (entry / "checkpoint").iterdir()) / 1e6
+        scores = {s: json.loads((entry / f"score_{s}.json").read_text()) for s in ("paper", "contact")
+                  if (entry / f"score_{s}.json").exists()}
+        cells = [f"{_average_success(scores[s]):.1f}" if s in scores else "-" for s in ("paper", "contact")]
+        lines.append(f"| {entry.name} | {size:.2f} | {cells[0]} | {cells[1]} |")
+    return "\n".join(lines) + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -99,7 +99,10 @@ def test_a_tiny_study_runs_every_stage_and_resumes_without_redoing_work(tmp_path
     assert all("actions" not in e for e in score["episodes"])
     assert [e["success"] for e in sorted(score["episodes"], key=lambda e: (e["offset"], e["pair"]))] == \
         [e["success"] for e in sorted(model.episodes, key=lambda e: (e["offset"], e["pair"]))]
-    assert (entry / "train_command.txt").read_text().startswith("cw-server train --data ")
+    assert (entry / "train_command.txt").read_text().startswith("cw-server train --data study/data/")
+    index = (tmp_path / "shipped" / "README.md").read_text()
+    recounted = 100 * sum(e["success"] for e in model.episodes) / 4  # one pair per offset
+    assert f"| {cell} |" in index and f"| {recounted:.1f} |" in index
     # a cell not trained yet: refused, or left out with --trained-only (nothing is redone)
     spec.write_text(TINY.replace("seeds = [0]", "seeds = [0, 1]"))
     refused = _study(spec, "--stage", "score")
