@@ -26,6 +26,18 @@ if missing:
 print(f"wheel carries all {len(tracked)} tracked asset files")
 ' "$wheel"
 
+# ... and exactly the tracked modules: a stale build/ folder from an earlier layout would add old
+# modules that the checkout no longer has (setuptools packs build/lib without cleaning it).
+git ls-files 'cw_client/*.py' 'cw_server/*.py' | python3 -c '
+import sys, zipfile
+tracked = {line.strip() for line in sys.stdin}
+packed = {n for n in zipfile.ZipFile(sys.argv[1]).namelist() if n.endswith(".py") and n.split("/")[0] in ("cw_client", "cw_server")}
+if packed != tracked:
+    sys.exit(f"the wheel packs modules git does not track: {sorted(packed - tracked)} and lacks {sorted(tracked - packed)}"
+             " (a stale build/ folder? rm -rf build)")
+print(f"wheel carries exactly the {len(tracked)} tracked modules")
+' "$wheel"
+
 python3 -m venv "$work/venv"
 bash scripts/install_runtime.sh "$work/venv/bin/python" deps
 bash scripts/install_runtime.sh "$work/venv/bin/python" "$wheel"
