@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     from cw_client.shared import leaderboard
     from cw_server.eval.backends import make_backend
     from cw_server.eval.backends.base import BackendUnavailable, ChunkFailed
-    from cw_server.eval.batch import on_execution_backend, run_batch, run_local  # torch: only when scoring
+    from cw_server.eval.batch import run_batch  # torch: only when scoring
     from cw_server.eval.batch_spec import BatchSpecError, load_batch_spec
     from cw_server.eval.store import ResultStore, StoreError
     from cw_server.model.checkpoint import CheckpointError
@@ -47,18 +47,18 @@ def run(args: argparse.Namespace) -> int:
     if args.ray_address is not None and args.backend != "ray":
         print("cw-server batch: --ray-address needs --backend ray", file=sys.stderr)
         return 2
-    execution = None
+    backend = None
     try:
         spec = load_batch_spec(args.spec, benchmark=args.benchmark)
-        execution = make_backend(args.backend, args.ray_address) if args.backend != "local" else None
+        backend = make_backend(args.backend, args.ray_address)
         with ResultStore.in_state_dir(args.state_dir) as store:
-            boards = run_batch(spec, store, backend=run_local if execution is None else on_execution_backend(execution))
+            boards = run_batch(spec, store, backend=backend)
     except (BatchSpecError, StoreError, CheckpointError, BackendUnavailable, ChunkFailed, sqlite3.Error, KeyError,
             ValueError, OSError) as error:
         print(f"cw-server batch: {error}", file=sys.stderr)
         return 2
     finally:
-        if execution is not None:
-            execution.close()
+        if backend is not None:
+            backend.close()
     print(leaderboard.table(boards))
     return 0

@@ -35,14 +35,13 @@ from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 
-from cw_client.shared.metrics import summarise_episodes
 from cw_client.shared.vocabulary import SubmissionKind
 from cw_server.eval.backends.base import Backend, EpisodeKey, Work, episode_key
 from cw_server.eval.backends.local import LocalBackend
 from cw_server.eval.job_folder import JobFolder
 from cw_server.eval.progress import EtaClock, Progress
 from cw_server.eval.spec import EvaluationSpec
-from cw_server.eval.summary import benchmark_block, provenance
+from cw_server.eval.summary import summarise
 from cw_server.model.identity import summarise as summarise_model
 from cw_server.model.kinds import load_world_model
 from cw_server.model.onnx.format import FORMAT as ONNX_FORMAT
@@ -120,9 +119,7 @@ def evaluate_checkpoint(checkpoint: str | os.PathLike, spec: EvaluationSpec, out
                         planner=planner_settings(spec), started=started, seconds=time.perf_counter() - clock,
                         checkpoint_sha256=loaded.sha256)
     summary["provenance"]["backend"] = backend.describe()
-    summary["provenance"]["checkpoint_format"] = loaded.metadata["format"]
-    if loaded.metadata["format"] == ONNX_FORMAT:  # the runtime that executed the submitted graphs
-        summary["provenance"]["onnxruntime"] = package_version("onnxruntime")
+    summary["provenance"].update(checkpoint_provenance(loaded))
     if folder is not None:
         folder.write_summary(summary)
     return summary
@@ -134,17 +131,10 @@ def planner_settings(spec: EvaluationSpec) -> dict:
             "envs": spec.envs, "threads": spec.threads}
 
 
-def summarise(records: list[dict], spec: EvaluationSpec, *, submission: dict, planner: dict, started: str,
-              seconds: float, checkpoint_sha256: str | None = None) -> dict:
-    """The metrics summary of `records` played on `spec` (cw_client.shared.metrics, the code every
-    kind of submission is scored with) with what was played, on which split, how, and provenance."""
-    selected = spec.pairs()
-    summary = summarise_episodes(
-        records, submission=submission,
-        benchmark=benchmark_block(spec.task, spec.offsets, spec.pairs_per_offset,
-                                  {o: [p.pair for p in selected if p.offset == o] for o in spec.offsets},
-                                  spec.directory, spec.pair_slice))
-    summary["planner"] = planner
-    summary["provenance"] = provenance(started, seconds, checkpoint_sha256=checkpoint_sha256, threads=spec.threads,
-                                       directory=spec.directory)
-    return summary
+def checkpoint_provenance(loaded) -> dict:
+    """What a checkpoint adds to its summary's provenance: its format and, for an ONNX
+    checkpoint, the runtime that executed the submitted graphs."""
+    extra = {"checkpoint_format": loaded.metadata["format"]}
+    if loaded.metadata["format"] == ONNX_FORMAT:
+        extra["onnxruntime"] = package_version("onnxruntime")
+    return extra

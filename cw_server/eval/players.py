@@ -1,10 +1,10 @@
 """Who plays a chunk of benchmark pairs: a checkpoint's planner or a built-in baseline.
 
 A player turns one unit of an evaluation (a planner seed and a lockstep batch of pairs,
-`EvaluationSpec.chunks`) into the protocol's episode records. `evaluate_checkpoint` (one
-checkpoint job, through its backend: cw_server.eval.backends) and batch scoring (many
-submissions) both play through these, so a job
-and a batch entry of the same checkpoint and spec get the same records.
+`EvaluationSpec.chunks`) into the protocol's episode records. Every job is played through
+these by its backend (cw_server.eval.backends: `player_of(work)`), whoever drives it (a
+server job, `cw-server evaluate`, a batch: cw_server.eval.driver), so a job and a batch
+entry of the same checkpoint and spec get the same records.
 
 `on_record` is called as each episode ends (with its wire record), for progress per
 episode; persistence stays per unit, so a resumed run plans exactly the batches an
@@ -13,11 +13,10 @@ uninterrupted one does.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Sequence
-from typing import Protocol, cast
+from typing import TYPE_CHECKING, Protocol, cast
 
 import numpy as np
 
-from cw_client.shared.vocabulary import SubmissionKind
 from cw_server.data.pairs import Pair
 from cw_server.env import make_env
 from cw_server.eval.baselines import BASELINES
@@ -29,6 +28,9 @@ from cw_server.model.identity import content_hash
 from cw_server.model.kinds import load_world_model
 from cw_server.planning.cem import CEMConfig, CEMPlanner, PlanningModel
 from cw_server.sim.state import SimState
+
+if TYPE_CHECKING:
+    from cw_server.eval.backends.base import Work
 
 OnRecord = Callable[[dict], None]
 
@@ -125,11 +127,8 @@ def load_planned(source: str, spec: EvaluationSpec, expected_content_hash: str |
     return loaded
 
 
-def make_player(kind: str, source: str, spec: EvaluationSpec, *, expected_content_hash: str | None = None) -> Player:
-    """The player of a baseline (`source`: its name) or a checkpoint (`source`: its path,
-    refused unless its content hash is the expected one: the file must be what was planned)."""
-    if kind == SubmissionKind.BASELINE:
-        return BaselinePlayer(source, spec.task)
-    if kind != SubmissionKind.CHECKPOINT:
-        raise ValueError(f"no player for submissions of kind {kind!r}")
-    return CheckpointPlayer(load_planned(source, spec, expected_content_hash), spec)
+def player_of(work: Work) -> Player:
+    """The player of a backend's work: the baseline it names, or its loaded checkpoint."""
+    if work.baseline is not None:
+        return BaselinePlayer(work.baseline, work.spec.task)
+    return CheckpointPlayer(work.loaded, work.spec)

@@ -14,7 +14,9 @@ import os
 from pathlib import Path
 
 from cw_client.shared.atomic import append_to
+from cw_client.shared.metrics import summarise_episodes
 from cw_server.data.pairs import BENCHMARK_DIR, MANIFEST_PATH, PAPER_SLICE, read_manifest, split_of
+from cw_server.eval.spec import EvaluationSpec
 from cw_server.provenance import now, software_versions
 
 
@@ -66,3 +68,19 @@ def provenance(started: str, seconds: float, *, threads: int, checkpoint_sha256:
     return {"benchmark_version": manifest["benchmark_version"], "split": split_of(manifest),
             "checkpoint_sha256": checkpoint_sha256, **software_versions("numpy", "pybullet", "torch"),
             "started": started, "finished": now(), "seconds": float(seconds), "threads": int(threads)}
+
+
+def summarise(records: list[dict], spec: EvaluationSpec, *, submission: dict, planner: dict, started: str,
+              seconds: float, checkpoint_sha256: str | None = None) -> dict:
+    """The metrics summary of `records` played on `spec` (cw_client.shared.metrics, the code every
+    kind of submission is scored with) with what was played, on which split, how, and provenance."""
+    selected = spec.pairs()
+    summary = summarise_episodes(
+        records, submission=submission,
+        benchmark=benchmark_block(spec.task, spec.offsets, spec.pairs_per_offset,
+                                  {o: [p.pair for p in selected if p.offset == o] for o in spec.offsets},
+                                  spec.directory, spec.pair_slice))
+    summary["planner"] = planner
+    summary["provenance"] = provenance(started, seconds, checkpoint_sha256=checkpoint_sha256, threads=spec.threads,
+                                       directory=spec.directory)
+    return summary

@@ -1,5 +1,6 @@
-"""The backend interface without a cluster: choosing a backend, and the checkpoint bytes a
-remote backend ships (the Ray backend itself is exercised in test_ray_backend.py)."""
+"""The backend interface without a cluster: choosing a backend, what a backend's work is
+(a loaded checkpoint or a baseline), and the checkpoint bytes a remote backend ships (the
+Ray backend itself is exercised in test_ray_backend.py)."""
 from __future__ import annotations
 
 import shutil
@@ -54,3 +55,17 @@ def test_a_checkpoint_replaced_after_validation_is_not_shipped(tmp_path):
     pack_checkpoint(folder, archive)  # another valid checkpoint at the same path
     with pytest.raises(ChecksumMismatch, match="changed after validation"):
         Work(job="j", spec=SPEC, loaded=loaded, source=archive).archive()
+
+
+def test_work_is_a_checkpoint_or_a_baseline_and_the_local_backend_plays_a_baseline():
+    loaded = load_checkpoint(REFERENCE_CHECKPOINT)
+    with pytest.raises(ValueError, match="exactly one"):
+        Work(job="j", spec=SPEC, loaded=loaded, source=REFERENCE_CHECKPOINT, baseline="zero")
+    with pytest.raises(ValueError, match="exactly one"):
+        Work(job="j", spec=SPEC)
+    with pytest.raises(ValueError, match="no checkpoint to ship"):
+        Work(job="j", spec=SPEC, baseline="zero").archive()
+    (result,) = LocalBackend().play(Work(job="j", spec=SPEC, baseline="zero"), [0])
+    (record,) = result.records
+    assert (result.unit, record["offset"], record["pair"], record["seed"]) == (0, 12, 0, 0)
+    assert record["actions"] == [[0.0] * 6] * record["steps"] and record["planning_cost"] is None

@@ -162,8 +162,9 @@ def test_server_jobs_play_their_chunks_on_the_cluster(cluster, local_summary, tm
 
 def test_a_batch_plays_its_checkpoint_on_the_cluster_as_the_local_job_does(cluster, local_summary, tmp_path):
     """`cw-server batch --backend ray`: the checkpoint's units go to the cluster, the
-    baselines play here, and the stored entry scores as the local evaluation does."""
-    from cw_server.eval.batch import on_execution_backend, run_batch
+    baselines play here (the one Backend type plays both), and the stored entry scores as
+    the local evaluation does."""
+    from cw_server.eval.batch import run_batch
     from cw_server.eval.batch_spec import BatchSpec, CheckpointEntry
     from cw_server.eval.store import ResultStore
 
@@ -173,7 +174,7 @@ def test_a_batch_plays_its_checkpoint_on_the_cluster_as_the_local_job_does(clust
     out = io.StringIO()
     try:
         with ResultStore.in_state_dir(tmp_path) as store:
-            run_batch(batch, store, backend=on_execution_backend(backend), out=out)
+            run_batch(batch, store, backend=backend, out=out)
             rows = {row["name"]: row for row in store.entries()}
             summary = store.summary(rows["ref"]["job"])
     finally:

@@ -1,5 +1,7 @@
 """What an execution backend is: the thing that plays a job's chunks somewhere and hands
-their episode records back as each chunk finishes.
+their episode records back as each chunk finishes. There is one such type, `Backend`: the
+one driver (cw_server.eval.driver) plays every job through it, a server's checkpoint job,
+`cw-server evaluate` and each job of a batch (checkpoints and baselines) alike.
 
 A job is split into units (`EvaluationSpec.chunks`): one planner seed and one lockstep
 batch of `envs` consecutive pairs. A unit is the smallest piece of work that is played,
@@ -8,9 +10,10 @@ uninterrupted one does and ends with identical records. Every episode in it is k
 (job, offset, pair, seed) (`episode_key`): whoever collects results keeps one record per
 key, so a retried unit can never count twice.
 
-The checkpoint reaches a backend already validated (`Work.loaded`, loaded once on the
-server); a backend that plays elsewhere ships `Work.archive()`, the exact bytes that were
-validated, and never opens the user's path again.
+The checkpoint reaches a backend already validated (`Work.loaded`, loaded once by the
+driver's process); a backend that plays elsewhere ships `Work.archive()`, the exact bytes
+that were validated, and never opens the user's path again. A built-in baseline's work
+(`Work.baseline`: its name) loads no model; every backend plays it in the driver's process.
 
 This module imports nothing heavy: the server's socket loop and the session workers use
 `SINGLE_THREADED` without pulling in torch.
@@ -43,18 +46,26 @@ def episode_key(job: str, record: dict) -> EpisodeKey:
 
 @dataclass(frozen=True)
 class Work:
-    """One job's evaluation as a backend sees it."""
+    """One job's evaluation as a backend sees it: a loaded checkpoint (`loaded`, from
+    `source`) or a built-in baseline (`baseline`, cw_server.eval.baselines), never both."""
 
-    job: str  # the job id (a folder name, or a checkpoint digest prefix outside the server)
+    job: str  # the job id (a folder name, a batch's job id, or a checkpoint digest prefix)
     spec: EvaluationSpec
-    loaded: LoadedCheckpoint  # validated on the server
-    source: Path  # where it was loaded from (a folder or an archive)
+    loaded: LoadedCheckpoint | None = None  # validated by the driver's process
+    source: Path | None = None  # where it was loaded from (a folder or an archive)
+    baseline: str | None = None  # a baseline's name
+
+    def __post_init__(self) -> None:
+        if (self.baseline is None) == (self.loaded is None):
+            raise ValueError("a job's work is a loaded checkpoint or a baseline's name, exactly one of them")
 
     def archive(self) -> bytes:
         """The checkpoint as one archive's bytes, checked to be those that were validated
         (same sha256), so a file replaced after validation is refused, not shipped."""
         from cw_server.model.checkpoint import ChecksumMismatch, pack_checkpoint
 
+        if self.loaded is None or self.source is None:
+            raise ValueError(f"job {self.job} plays a baseline: there is no checkpoint to ship")
         if self.source.is_dir():
             with tempfile.TemporaryDirectory(prefix="cw-ship-") as tmp:
                 archive = Path(tmp) / "checkpoint.tar"
@@ -91,8 +102,9 @@ class BackendUnavailable(RuntimeError):
 
 
 class Backend(Protocol):
-    """Plays units of jobs. `play` yields one ChunkResult per unit, in the order units finish
-    (not necessarily the order asked), and raises ChunkFailed when a unit cannot be played.
+    """Plays units of jobs (checkpoints and baselines). `play` yields one ChunkResult per
+    unit, in the order units finish (not necessarily the order asked), and raises
+    ChunkFailed when a unit cannot be played.
     Closing the iterator early (a cancelled job) stops the work it started. `on_record`
     hears of each episode as it ends (in-process, or as a Ray actor reports it), at most
     once per episode, before the ChunkResult of its unit."""

@@ -8,9 +8,11 @@ are built once per actor, not per episode. It requests `spec.threads` CPUs from 
 runs with BLAS/OpenMP single-threaded and torch at `spec.threads` threads, the numbers a
 local run uses, which is what makes a unit's records identical wherever it is played.
 
+Baselines (no model to ship) play in the driver's process, on the local backend.
+
 Progress: `ChunkActor.play` is a Ray streaming generator that yields each episode's record
 the moment it ends (`Ended`) and then `Played`; the driver hands every episode to
-`on_record` as it arrives (so a job's progress.json and a batch's progress lines move per
+`on_record` as it arrives (so a job's progress and a batch's progress lines move per
 episode, as in-process) and yields the unit's `ChunkResult` once all of it is in. A unit
 stays the piece that is stored: episodes of a unit whose worker died are never kept.
 
@@ -144,11 +146,19 @@ class RayBackend:
     def play(self, work: Work, units: Iterable[int],
              on_record: Callable[[dict], None] | None = None) -> Generator[ChunkResult, None, None]:
         """`on_record` hears of each episode as its actor reports it ended, once per episode
-        even when its unit is played again after a lost worker."""
+        even when its unit is played again after a lost worker. A baseline (which loads no
+        model and reads what only this process has) plays here, as on the local backend."""
+        if work.baseline is not None:
+            from cw_server.eval.backends.local import LocalBackend
+
+            yield from LocalBackend().play(work, units, on_record=on_record)
+            return
         ray = self.ray
         queue = deque(units)
         if not queue:
             return
+        assert work.loaded is not None  # a Work is a baseline or a loaded checkpoint
+        loaded = work.loaded
         archive = ray.put(work.archive())
         version = read_manifest()["benchmark_version"]
         sizes = {unit: len(pairs) for unit, (_, pairs) in enumerate(work.spec.chunks())}
@@ -157,7 +167,7 @@ class RayBackend:
 
         def start() -> Any:
             actor = self.actor_class.options(num_cpus=work.spec.threads, runtime_env=self.runtime_env).remote(
-                archive, work.loaded.sha256, work.spec, version)
+                archive, loaded.sha256, work.spec, version)
             started.append(actor)
             return actor
 
