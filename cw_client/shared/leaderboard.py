@@ -123,8 +123,8 @@ def _interval(row: dict) -> str:
 
 def board_title(board: dict) -> str:
     offsets = ",".join(str(o) for o in board["offsets"]) if board["offsets"] else "?"
-    extent = "full split" if board["full"] else "partial slice"
     pair_slice = board.get("pair_slice", PAPER_SLICE)
+    extent = ("full split" if pair_slice == PAPER_SLICE else "complete slice") if board["full"] else "partial slice"
     chosen = "" if pair_slice == PAPER_SLICE else f"{pair_slice} pairs  "
     return (f"{board['task']}  split {board['split']}  {board['benchmark_version']}  offsets {offsets}  "
             f"{chosen}{_pairs_text(board['pairs'])}  ({extent})")

@@ -92,9 +92,16 @@ class EvaluationSpec:
 
 def full_slice(task: str, pairs: dict, directory: Path = BENCHMARK_DIR) -> bool:
     """True when `pairs` ({offset: wire pair indices}, as a summary's `benchmark.pairs`) is
-    every pair of every goal offset of the task in the split at `directory`: the only slice
-    a leaderboard ranks."""
-    counts = read_manifest(directory / MANIFEST_PATH.name)["tasks"][task]["pairs_per_offset"]
+    every pair of every goal offset of one slice of the task in the split at `directory`:
+    the paper slice (wire indices 0..n-1 per offset) or the contact slice (the n..n+m-1
+    that follow it, cw_server.data.pairs). Only complete slices enter the main tables."""
+    manifest = read_manifest(directory / MANIFEST_PATH.name)["tasks"][task]
+    paper = {str(o): int(manifest["pairs_per_offset"][str(o)]) for o in OFFSETS}
+    contact = manifest.get("contact_slice", {}).get("pairs_per_offset")
     played = {str(o): sorted(int(i) for i in v) for o, v in pairs.items()}
-    return set(played) == {str(o) for o in OFFSETS} and all(
-        played[str(o)] == list(range(int(counts[str(o)]))) for o in OFFSETS)
+    if set(played) != set(paper):
+        return False
+    if all(played[o] == list(range(paper[o])) for o in paper):
+        return True
+    return contact is not None and all(played[o] == list(range(paper[o], paper[o] + int(contact[o])))
+                                       for o in paper)

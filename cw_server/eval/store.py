@@ -1,11 +1,22 @@
 """The results store: one embedded SQLite database (WAL) holding every scored result.
 
-`state_dir/results.sqlite` keeps four tables: submissions (what was scored: kind, name,
+`state_dir/results.sqlite` keeps five tables: submissions (what was scored: kind, name,
 owner, the checkpoint's content hash, a summary of its config and the ablation family it
 declares, if any), jobs (how it was
 scored: task, split, benchmark version, offsets, pairs, planner settings, seeds), one row
-per episode keyed by (job, offset, pair, seed), and the summaries computed from them
-(cw_client.shared.metrics, the same code for every kind of submission).
+per episode keyed by (job, offset, pair, seed), the summaries computed from them
+(cw_client.shared.metrics, the same code for every kind of submission), and each running
+job's progress ({done, total, eta_s}, rewritten as episodes end).
+
+It is the record and the resume point of every evaluation: a server's checkpoint job (its
+own process writes here), a scored stream run (its session's process), every job of a
+batch and `cw-server evaluate` (a store in its output folder) write their episodes here
+as units finish (cw_server.eval.driver), and read back what is stored when they resume.
+Several processes write one file at once (the server, its job processes, session
+processes, a batch): SQLite in WAL mode lets readers read while one writer writes, every
+write is one short `BEGIN IMMEDIATE` transaction (the write lock is taken first, so no
+two writers deadlock upgrading a read), and a writer that finds the lock held waits up to
+`BUSY_TIMEOUT_S` for it. A process killed mid-transaction leaves nothing of it behind.
 
 Why this shape:
 * one row per episode under a UNIQUE key, written in one transaction per finished chunk:
@@ -19,7 +30,8 @@ Why this shape:
   subtracts from each other for a tactile gain.
 
 Schema version 2 added `submissions.family`; a version 1 file is upgraded in place when
-opened (the column is added, NULL for what it held).
+opened (the column is added, NULL for what it held). The `progress` table was added to
+version 2 files as they are opened (a new table: readers that do not know it ignore it).
 
 Submission kinds and splits are cw_client.shared.vocabulary's: the kind column's CHECK is made
 from `SUBMISSION_KINDS`, so the store refuses exactly the kinds nobody else knows.
@@ -42,6 +54,8 @@ from cw_client.shared.vocabulary import SUBMISSION_KINDS, Split
 from cw_server.data.pairs import PAPER_SLICE  # the shipped pairs' slice: what summaries without one played
 
 STORE_FILE = "results.sqlite"
+MEMORY = ":memory:"  # a store that lives as long as its connection (an evaluation that writes no folder)
+BUSY_TIMEOUT_S = 60.0  # how long a writer waits for another process's write transaction
 SCHEMA_VERSION = 2
 _KIND_CHECK = ", ".join(f"'{kind}'" for kind in SUBMISSION_KINDS)  # a kind the vocabulary lacks is refused
 SCHEMA = """
@@ -89,6 +103,10 @@ CREATE TABLE IF NOT EXISTS summaries (
     per_offset TEXT NOT NULL,     -- JSON {offset: success rate}
     summary TEXT NOT NULL,        -- the metrics summary without its episodes (those are rows)
     finished TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS progress (
+    job TEXT PRIMARY KEY REFERENCES jobs(id),
+    progress TEXT NOT NULL        -- JSON {done, total, eta_s?}: advisory, rewritten as episodes end
 );
 """
 
@@ -165,8 +183,9 @@ class ResultStore:
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.db = sqlite3.connect(self.path, timeout=60.0, isolation_level=None)
+        if str(path) != MEMORY:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.db = sqlite3.connect(self.path, timeout=BUSY_TIMEOUT_S, isolation_level=None)
         self.db.row_factory = sqlite3.Row
         self.db.execute("PRAGMA journal_mode=WAL")
         self.db.execute("PRAGMA synchronous=FULL")  # a committed chunk survives a power cut too
@@ -221,6 +240,8 @@ class ResultStore:
                       "seeds": json.loads(row["seeds"]), "planner": json.loads(row["planner"])}
             if stored != job.comparable():
                 raise StoreError(f"job {job.id} is already in the store with other settings")
+            if bool(row["full"]) != job.full:  # stored before complete contact slices counted as full
+                db.execute("UPDATE jobs SET full = ? WHERE id = ?", (int(job.full), job.id))
             return False
         cursor = db.execute(
             "INSERT INTO submissions (kind, name, owner, content_hash, archive_sha256, modalities, latent_dim, "
@@ -294,6 +315,12 @@ class ResultStore:
         with self._transaction() as db:
             db.execute("UPDATE jobs SET published = ? WHERE id = ?", (int(published), job_id))
 
+    def set_progress(self, job_id: str, progress: dict) -> None:
+        """The running job's progress ({done, total, eta_s?}: what `job_status` shows)."""
+        with self._transaction() as db:
+            db.execute("INSERT OR REPLACE INTO progress (job, progress) VALUES (?, ?)",
+                       (job_id, json.dumps(progress, allow_nan=False)))
+
     # --- reading -------------------------------------------------------------------------
 
     def _stored_keys(self, db: sqlite3.Connection, job_id: str) -> set[tuple[int, int, int]]:
@@ -305,13 +332,25 @@ class ResultStore:
         return self._stored_keys(self.db, job_id)
 
     def episodes(self, job_id: str) -> list[dict]:
-        """The job's episode records, by seed, then offset, then pair."""
-        rows = self.db.execute("SELECT record FROM episodes WHERE job = ? ORDER BY seed, goal_offset, pair",
-                               (job_id,))
-        return [json.loads(r["record"]) for r in rows]
+        """The job's episode records in the order they are played (EvaluationSpec.chunks): by
+        planner seed, then offset in the job's order, then pair."""
+        row = self.db.execute("SELECT offsets FROM jobs WHERE id = ?", (job_id,)).fetchone()
+        order = {int(o): i for i, o in enumerate(json.loads(row["offsets"]))} if row is not None else {}
+        rows = self.db.execute("SELECT goal_offset, pair, seed, record FROM episodes WHERE job = ?", (job_id,))
+        played = sorted(rows, key=lambda r: (r["seed"], order.get(r["goal_offset"], r["goal_offset"]), r["pair"]))
+        return [json.loads(r["record"]) for r in played]
 
     def has_job(self, job_id: str) -> bool:
         return self.db.execute("SELECT 1 FROM jobs WHERE id = ?", (job_id,)).fetchone() is not None
+
+    def job_ids(self) -> list[str]:
+        """Every job in the store, finished or not."""
+        return [r["id"] for r in self.db.execute("SELECT id FROM jobs ORDER BY id")]
+
+    def progress(self, job_id: str) -> dict | None:
+        """The job's last progress (set_progress), None before its first."""
+        row = self.db.execute("SELECT progress FROM progress WHERE job = ?", (job_id,)).fetchone()
+        return None if row is None else json.loads(row["progress"])
 
     def has_summary(self, job_id: str) -> bool:
         return self.db.execute("SELECT 1 FROM summaries WHERE job = ?", (job_id,)).fetchone() is not None

@@ -5,10 +5,11 @@ Ranked boards: one per (task, split, benchmark version, slice of pairs), exactly
 (`cw_client.shared.leaderboard.boards`, fed each entry's `ranking_row`): nothing else decides an
 order on the site, so the site and the command line cannot disagree.
 
-Main boards: the paper's task x column tables, one per (split, benchmark version), over
-the entries that played their task's complete split (every pair of every offset,
-`Entry.full`, the store's `full`). A partial slice never enters one: a 2-pair run says far
-less than a 400-pair one, and 5 pairs at offset 12 are easier than all four offsets.
+Main boards: the paper's task x column tables, one per (split, benchmark version, slice
+of pairs), over the entries that played their task's complete slice (every pair of every
+offset of the paper slice, or of the contact slice: `Entry.full`, the store's `full`).
+A partial slice never enters one: a 2-pair run says far less than a 400-pair one, and 5
+pairs at offset 12 are easier than all four offsets.
 Where several entries of one task share a column (two point-cloud + force-field
 checkpoints), the cell shows the best ranked of them on that task's board, as a
 leaderboard shows each column's best; every entry keeps its row on its ranked board and
@@ -21,6 +22,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from cw_client.shared import leaderboard
+from cw_client.shared.leaderboard import PAPER_SLICE
 from cw_client.shared.vocabulary import Split
 from cw_server.leaderboard.entries import Column, Entry
 from cw_server.tasks.registry import TASKS
@@ -65,6 +67,10 @@ class RankedBoard:
         return bool(self.info["full"])
 
     @property
+    def pair_slice(self) -> str:
+        return str(self.info.get("pair_slice", PAPER_SLICE))
+
+    @property
     def offsets(self) -> tuple[int, ...]:
         """The slice's goal offsets in increasing order (cw_client.shared.leaderboard's board)."""
         return tuple(self.info["offsets"])
@@ -97,6 +103,7 @@ class Board:
 
     split: str
     version: str
+    pair_slice: str
     boards: tuple[RankedBoard, ...]  # one per task, in task order
     columns: tuple[Column, ...]
     cells: dict[tuple[str, str], Entry]  # (task, column label) -> the cell's entry
@@ -124,19 +131,20 @@ class Board:
         return list(grouped.items())
 
     def describe(self) -> str:
-        return (f"split {self.split}, benchmark {self.version}, every pair of every goal offset "
+        chosen = "" if self.pair_slice == PAPER_SLICE else f" of the {self.pair_slice} slice"
+        return (f"split {self.split}, benchmark {self.version}, every pair{chosen} of every goal offset "
                 f"({'/'.join(map(str, self.offsets))}) of each task")
 
 
 def main_boards(boards: Iterable[RankedBoard]) -> list[Board]:
-    """One main board per (split, benchmark version) with complete-split entries: the dev
-    split first, then the one with most entries."""
-    groups: dict[tuple[str, str], list[RankedBoard]] = {}
+    """One main board per (split, benchmark version, slice) with complete-slice entries: the
+    dev split first, the paper slice before the others, then the one with most entries."""
+    groups: dict[tuple[str, str, str], list[RankedBoard]] = {}
     for board in boards:
         if board.full:
-            groups.setdefault((board.split, board.version), []).append(board)
+            groups.setdefault((board.split, board.version, board.pair_slice), []).append(board)
     made = []
-    for (split, version), members in groups.items():
+    for (split, version, pair_slice), members in groups.items():
         members.sort(key=lambda b: task_order(b.task))
         cells: dict[tuple[str, str], Entry] = {}
         columns: dict[str, Column] = {}
@@ -145,6 +153,7 @@ def main_boards(boards: Iterable[RankedBoard]) -> list[Board]:
                 column = entry.column
                 columns.setdefault(column.label, column)
                 cells.setdefault((board.task, column.label), entry)
-        made.append(Board(split, version, tuple(members), tuple(sorted(columns.values(), key=lambda c: c.order)),
-                          cells))
-    return sorted(made, key=lambda b: (b.split != Split.DEV, -len(b.entries), b.split, b.version))
+        made.append(Board(split, version, pair_slice, tuple(members),
+                          tuple(sorted(columns.values(), key=lambda c: c.order)), cells))
+    return sorted(made, key=lambda b: (b.split != Split.DEV, b.pair_slice != PAPER_SLICE, -len(b.entries), b.split,
+                                       b.version, b.pair_slice))

@@ -23,6 +23,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from cw_client.shared.leaderboard import PAPER_SLICE
 from cw_client.shared.vocabulary import Split
 from cw_server.data.pairs import BENCHMARK_DIR, MANIFEST_PATH, read_manifest
 from cw_server.leaderboard import plots, tables
@@ -59,7 +60,8 @@ def video_episodes(entry: Entry, count: int) -> list[int]:
 
 
 def _suffix(k: int, board: Board) -> str:
-    return "" if k == 0 else f"-{board.split}-{board.version}"
+    chosen = "" if board.pair_slice == PAPER_SLICE else f"-{board.pair_slice}"
+    return "" if k == 0 else f"-{board.split}-{board.version}{chosen}"
 
 
 def _write_tables(board: Board, suffix: str, out: Path) -> list[tuple[str, str, dict[str, Path]]]:
@@ -126,8 +128,8 @@ def write_report(entries: Sequence[Entry], out: Path, options: ReportOptions = R
         suffix = _suffix(k, board)
         section = MainSection(board, _write_tables(board, suffix, out), _write_main_plots(board, suffix, out))
         mains.append(section)
-        say(f"main table of {board.split} {board.version}: {len(board.tasks)} tasks x {len(board.columns)} columns, "
-            f"{len(section.plots)} plots")
+        say(f"main table of {board.split} {board.version} {board.pair_slice}: {len(board.tasks)} tasks x "
+            f"{len(board.columns)} columns, {len(section.plots)} plots")
     curves = _write_curves(boards, out)
     say(f"{len(boards)} ranked boards, {len(curves)} success curves")
     folders = pair_folders(options.benchmarks)

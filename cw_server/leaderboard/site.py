@@ -192,8 +192,9 @@ def _gains_table(gains: Sequence[Gain]) -> str:
 def _main_section(section: MainSection) -> list[str]:
     board = section.board
     counts = f"{_count(len(board.entries), 'entry', 'entries')} on {_count(len(board.tasks), 'task', 'tasks')}"
-    parts = [f"<h2>Main table: split {html.escape(board.split)}, benchmark {html.escape(board.version)}</h2>",
-             f"<p>{html.escape(board.describe())}; {counts}. Only entries that played their task's complete split "
+    parts = [f"<h2>Main table: split {html.escape(board.split)}, benchmark {html.escape(board.version)}, "
+             f"{html.escape(board.pair_slice)} slice</h2>",
+             f"<p>{html.escape(board.describe())}; {counts}. Only entries that played every pair of the slice "
              "are in it; every slice has its ranked board on its task's page.</p>"]
     for title, fragment, files in section.tables:
         downloads = ", ".join(f'<a href="{_link(p)}">{html.escape(kind)}</a>' for kind, p in files.items())
@@ -243,7 +244,7 @@ def task_page(task: str, content: SiteContent) -> str:
             f"<p>{_count(len(boards), 'board', 'boards')}, one per split, benchmark version and slice of pairs; "
             "entries on different boards are not ranked against each other.</p>"]
     for board in boards:
-        extent = "complete split" if board.full else "partial slice"
+        extent = f"complete {board.pair_slice} slice" if board.full else "partial slice"
         body += [f'<h2 id="{board_anchor(board)}">{html.escape(board.title)}</h2>',
                  f"<p>{extent}, {_count(len(board.entries), 'entry', 'entries')}.</p>", _board_table(board)]
         curve = content.curves.get(board.id)

@@ -3,6 +3,7 @@ only a comparable leaderboard ranks together."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import sqlite3
@@ -195,3 +196,25 @@ def test_the_store_keeps_exactly_the_vocabularys_kinds(tmp_path):
                              "VALUES ('action_stream', 'x', '[]', 't')")
     with pytest.raises(StoreError, match="submission kind"):
         Submission(kind="action_stream", name="x")
+
+
+CONTACT = {str(o): list(range(COUNTS[str(o)], COUNTS[str(o)] + int(n)))
+           for o, n in read_manifest()["tasks"][TASK]["contact_slice"]["pairs_per_offset"].items()}
+
+
+def test_every_pair_of_the_contact_slice_is_a_complete_slice_and_nothing_less_is():
+    assert full_slice(TASK, FULL) and full_slice(TASK, CONTACT)
+    assert not full_slice(TASK, {**CONTACT, "48": CONTACT["48"][:-1]})  # one pair short
+    assert not full_slice(TASK, {**FULL, "48": CONTACT["48"]})  # offsets of different slices
+    assert not full_slice(TASK, {o: FULL[o] + CONTACT[o] for o in FULL})  # both slices at once
+    assert not full_slice(TASK, {o: v for o, v in CONTACT.items() if o != "12"})
+
+
+def test_reopening_a_job_refreshes_whether_it_is_a_complete_slice(store):
+    # stores written before complete contact slices counted kept full = 0 for them; a resumed batch fixes it
+    stale = dataclasses.replace(job("j-contact", CONTACT), full=False)
+    store.open_job(stale, Submission(kind="baseline", name="zero"), created="2026-01-01T00:00:00+00:00")
+    assert store.db.execute("SELECT full FROM jobs WHERE id = 'j-contact'").fetchone()[0] == 0
+    assert not store.open_job(job("j-contact", CONTACT), Submission(kind="baseline", name="zero"),
+                              created="2026-01-02T00:00:00+00:00")
+    assert store.db.execute("SELECT full FROM jobs WHERE id = 'j-contact'").fetchone()[0] == 1

@@ -3,6 +3,7 @@ complete splits meet in a main table."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 
 import pytest
@@ -126,3 +127,14 @@ def test_cells_carry_the_episode_bootstrap_interval_of_their_entry():
     assert rf"\tiny [{100 * low:.1f}, {100 * high:.1f}]" in tables.to_latex(table)
     assert f"<small> [{100 * low:.1f}, {100 * high:.1f}]</small>" in tables.to_html(table)
     assert made[0].contact_success_rate == pytest.approx(0.5)  # pairs 0 and 3 at each offset: 1 of 2, 1 of 2
+
+
+def test_complete_contact_slices_make_a_main_board_of_their_own_after_the_paper_slices(entries):
+    contact = [dataclasses.replace(entry(f"{e.id}-contact", e.task, e.modalities, {12: 1, 24: 1}, full=True,
+                                         kind=e.kind), pair_slice="contact",
+                                   pairs={12: (100, 101, 102, 103), 24: (100, 101, 102, 103)})  # after the paper's
+               for e in entries if e.full and e.split == "dev"]
+    boards = main(entries + contact)
+    assert [(b.split, b.pair_slice) for b in boards] == [("dev", "paper"), ("dev", "contact"), ("test", "paper")]
+    assert sorted(e.id for e in boards[1].entries) == sorted(e.id for e in contact)  # no paper entry among them
+    assert "of the contact slice" in boards[1].describe() and "slice" not in boards[0].describe()
