@@ -29,12 +29,14 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse
+import json
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
 
+from cw_client.shared.atomic import append_to
 from cw_server import make_env, success
 from cw_server.data.demonstration import run_expert_episode
 from cw_server.data.pairs import (
@@ -50,7 +52,6 @@ from cw_server.data.pairs import (
 from cw_server.data.partitions import Partition, episode_seed
 from cw_server.eval.play import play_pair, replay_actions
 from cw_server.eval.players import BaselinePlayer
-from cw_server.eval.summary import append_rows, cut_torn_tail, read_episodes
 from cw_server.sim.state import SimState
 from cw_server.tasks.registry import TASKS
 
@@ -73,6 +74,36 @@ def _expert(task_id: str, seeds: int) -> dict:
     return {"expert_rate": completed / seeds, "length_mean": float(np.mean(lengths)) if lengths else 0.0,
             "length_min": min(lengths, default=0), "length_max": max(lengths, default=0),
             "steps_per_s": steps / (time.perf_counter() - start)}
+
+
+def read_lines(path: Path) -> list[dict]:
+    """The record's lines; a partial last line (killed mid-write) is dropped."""
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            break
+    return rows
+
+
+def cut_torn_tail(path: Path) -> None:
+    """Drop a last line without its newline (a kill mid-write), so the next append starts a
+    line of its own instead of gluing a good line onto the torn one."""
+    if not path.exists():
+        return
+    data = path.read_bytes()
+    if data and not data.endswith(b"\n"):
+        with open(path, "r+b") as f:
+            f.truncate(data.rfind(b"\n") + 1)
+            os.fsync(f.fileno())
+
+
+def append_line(path: Path, row: dict) -> None:
+    """Append one line, fsynced, whole or not at all."""
+    append_to(path, (json.dumps(row) + "\n").encode(), fsync=True)
 
 
 def _rate(records: list[dict]) -> float | None:
@@ -138,7 +169,7 @@ def main() -> None:
     keys = {task_id: _record_key(task_id, args.seeds, args.baseline_pairs, args.benchmark) for task_id in task_ids}
     if args.record is not None:
         cut_torn_tail(args.record)  # a line cut short by a kill: its task is rerun, the next line starts clean
-    recorded = read_episodes(args.record) if args.record is not None else []
+    recorded = read_lines(args.record) if args.record is not None else []
     results = {line["key"]["task"]: line["figures"] for line in recorded
                if line.get("key") == keys.get(line.get("key", {}).get("task"))}
     if results:
@@ -151,7 +182,7 @@ def main() -> None:
             task_id, figures = future.result()
             results[task_id] = figures
             if args.record is not None:
-                append_rows(args.record, [{"key": keys[task_id], "figures": figures}])
+                append_line(args.record, {"key": keys[task_id], "figures": figures})
     print(f"{'task':<28}{'expert':>8}{'len mean':>9}{'min-max':>9}{'steps/s':>9}{'replay':>8}"
           + "".join(f"{name:>9}" for name in BASELINE_NAMES) + f"{'at t=0':>7}")
     for task_id in task_ids:

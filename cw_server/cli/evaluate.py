@@ -36,7 +36,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="candidate rollouts in bfloat16 (fast on AVX512-BF16 CPUs) or int8 (about 4x faster "
                              "GRU steps); see cw_server/planning/precision.py")
     parser.add_argument("--out", type=Path, default=None,
-                        help="folder for metrics_summary.json and episodes.jsonl; re-running resumes there "
+                        help="folder for metrics_summary.json and the run's results store (results.sqlite), "
+                             "which a re-run resumes from "
                              f"(default: {DEFAULT_ROOT}/<task>-<checkpoint sha256>-<spec digest>)")
 
 
@@ -56,7 +57,9 @@ def run(args: argparse.Namespace) -> int:
     from cw_server.model.onnx.runtime import OnnxRunError
 
     def progress(p: Progress) -> None:
-        last = p.last or {}
+        if p.last is None:  # the count the run starts from, before an episode ended
+            return
+        last = p.last
         print(f"\r{p.done}/{p.total} episodes, {format_eta(p.eta_s)} (last: offset {last.get('offset')}, "
               f"{'solved' if last.get('success') else 'not solved'} in {last.get('steps')} steps)",
               end="", file=sys.stderr, flush=True)

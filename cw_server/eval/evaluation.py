@@ -7,20 +7,17 @@ closed-loop with the CEM planner, once per planner seed. The result is the stand
 metrics summary (cw_client.shared.metrics) plus provenance, so a checkpoint job and an
 action-stream run are scored by the same code.
 
-Where the episodes are played is the backend's business (cw_server.eval.backends: in
-this process by default, or on a Ray cluster); chunks come back as they finish, in any
-order, and the summary lists the records in the spec's order whatever the backend.
-
-Crash safety: with an output folder, every finished chunk of episodes is appended to
-`episodes.jsonl` (flushed and fsynced) and a re-run with the same spec skips them, so a
-killed evaluation loses at most the chunks in flight. Chunks are the lockstep batches of
-`envs` consecutive pairs, so a resumed run plans exactly the batches an uninterrupted one
-does and ends with identical records. Rows are kept one per episode key (offset, pair,
-seed), so a chunk stored twice counts once, and a line torn by a kill is cut off before
-the file is appended to again. Progress is reported per episode (in-process, and as Ray's
-actors report them), with an ETA; a chunk's last episode is reported after the chunk is
-saved, so a progress count that reaches a chunk's end never promises an episode a kill
-could lose, however many chunks are in flight.
+`evaluate_checkpoint` is what a server's checkpoint job runs (in its own process,
+cw_server.service.job_worker, into the server's results store) and what `cw-server
+evaluate` runs (into a store in its output folder). Both go through the one pipeline,
+cw_server.eval.driver, as every job of a batch does: the episodes are played by the
+backend (cw_server.eval.backends: in this process by default, or on a Ray cluster) unit by
+unit, each finished unit is written into the results store in one transaction, and a
+re-run resumes from what the store holds, so a killed evaluation loses at most the units
+in flight and ends with the records of an uninterrupted one. The summary is computed from
+the stored episodes once the last one is in, lists them in the order they are played
+whatever the backend, and is written to the output folder's `metrics_summary.json`
+(`JobFolder`) from the store, once, at the end.
 
 The summary's `submission` names the checkpoint by its archive sha256 and by its content
 hash (cw_server.model.identity) with its modalities, latent size and parameter count;
@@ -28,101 +25,24 @@ hash (cw_server.model.identity) with its modalities, latent size and parameter c
 """
 from __future__ import annotations
 
-import json
 import os
-import time
-from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 
 from cw_client.shared.vocabulary import SubmissionKind
-from cw_server.eval.backends.base import Backend, EpisodeKey, Work, episode_key
+from cw_server.data.pairs import MANIFEST_PATH, read_manifest, split_of
+from cw_server.eval.backends.base import Backend, Work
 from cw_server.eval.backends.local import LocalBackend
+from cw_server.eval.driver import Driver, PlannedJob, job_record
 from cw_server.eval.job_folder import JobFolder
-from cw_server.eval.progress import EtaClock, Progress
+from cw_server.eval.progress import Progress
 from cw_server.eval.spec import EvaluationSpec
-from cw_server.eval.summary import summarise
+from cw_server.eval.store import MEMORY, STORE_FILE, ResultStore, StoreError, Submission
 from cw_server.model.identity import summarise as summarise_model
 from cw_server.model.kinds import load_world_model
 from cw_server.model.onnx.format import FORMAT as ONNX_FORMAT
 from cw_server.planning.cem import CEMConfig
-from cw_server.provenance import now, package_version
-
-
-def _prepare_folder(folder: JobFolder, spec: EvaluationSpec, sha256: str, job: str) -> dict[EpisodeKey, dict]:
-    """Episodes an earlier run of the same spec and checkpoint stored (or none), by key."""
-    folder.path.mkdir(parents=True, exist_ok=True)
-    identity = {"spec": spec.to_dict(), "checkpoint_sha256": sha256}
-    stored = folder.read_spec()
-    if stored is None:
-        folder.write_spec(identity)
-    elif stored != json.loads(json.dumps(identity)):
-        raise ValueError(f"{folder.path} holds an evaluation of another spec or checkpoint; use a new folder")
-    return {episode_key(job, row["record"]): row["record"] for row in folder.resume_episodes()}
-
-
-def evaluate_checkpoint(checkpoint: str | os.PathLike, spec: EvaluationSpec, out_dir: Path | None = None, *,
-                        backend: Backend | None = None, job: str | None = None,
-                        on_progress: Callable[[Progress], None] | None = None,
-                        should_stop: Callable[[], bool] | None = None) -> dict | None:
-    """The metrics summary of `checkpoint` on `spec`, its chunks played by `backend` (default:
-    in this process); written to out_dir/metrics_summary.json when given; `on_progress`
-    hears of every finished episode. `job` names the work in episode keys (default: the
-    checkpoint's digest). Returns None when `should_stop()` turned true between chunks
-    (cancelled); raises ChunkFailed when a
-    chunk could not be played within the backend's retries."""
-    loaded = load_world_model(checkpoint, threads=spec.threads)  # validated once, wherever episodes play
-    if loaded.task is not None and loaded.task != spec.task:
-        raise ValueError(f"the checkpoint was trained for task {loaded.task!r}, not {spec.task!r}")
-    job = job or loaded.sha256[:12]
-    backend = backend or LocalBackend()
-    started = now()
-    clock = time.perf_counter()
-    chunks = spec.chunks()
-    total = sum(len(pairs) for _, pairs in chunks)
-    keys = [[(job, p.offset, p.pair, seed) for p in pairs] for seed, pairs in chunks]
-    folder = JobFolder(out_dir) if out_dir is not None else None
-    stored = _prepare_folder(folder, spec, loaded.sha256, job) if folder is not None else {}
-    episodes = {key: stored[key] for unit in keys if all(k in stored for k in unit) for key in unit}
-    todo = [u for u, unit in enumerate(keys) if not all(k in episodes for k in unit)]
-    if should_stop is not None and todo and should_stop():
-        return None
-    eta = EtaClock(len(episodes), total)
-    unit_of = {key: u for u in todo for key in keys[u]}
-    reported: Counter[int] = Counter()  # episodes of each unit in flight counted before it is saved
-
-    def early(record: dict) -> None:  # an episode of a unit in flight ended (not saved yet)
-        unit = unit_of[episode_key(job, record)]
-        if reported[unit] + 1 < len(keys[unit]) and on_progress is not None:
-            reported[unit] += 1
-            on_progress(eta.advance(1, record))
-
-    results = backend.play(Work(job=job, spec=spec, loaded=loaded, source=Path(checkpoint)), todo, on_record=early)
-    try:
-        for result in results:
-            fresh = {episode_key(job, r): r for r in result.records if episode_key(job, r) not in episodes}
-            if folder is not None and fresh:
-                folder.append_episodes([{"unit": result.unit, "record": r} for r in fresh.values()])
-            episodes.update(fresh)
-            reported.pop(result.unit, None)
-            eta.advance(len(episodes) + sum(reported.values()) - eta.done)
-            if on_progress is not None:
-                on_progress(eta.progress(result.records[-1]))
-            if should_stop is not None and len(episodes) < total and should_stop():
-                return None
-    finally:
-        results.close()  # stops the backend's work in flight
-    records = [episodes[key] for unit in keys for key in unit]
-    model = summarise_model(loaded)
-    summary = summarise(records, spec, submission={"kind": SubmissionKind.CHECKPOINT,
-                                                   "name": spec.name or loaded.sha256[:12], **model.to_dict()},
-                        planner=planner_settings(spec), started=started, seconds=time.perf_counter() - clock,
-                        checkpoint_sha256=loaded.sha256)
-    summary["provenance"]["backend"] = backend.describe()
-    summary["provenance"].update(checkpoint_provenance(loaded))
-    if folder is not None:
-        folder.write_summary(summary)
-    return summary
+from cw_server.provenance import package_version
 
 
 def planner_settings(spec: EvaluationSpec) -> dict:
@@ -138,3 +58,66 @@ def checkpoint_provenance(loaded) -> dict:
     if loaded.metadata["format"] == ONNX_FORMAT:
         extra["onnxruntime"] = package_version("onnxruntime")
     return extra
+
+
+def checkpoint_job(job_id: str, spec: EvaluationSpec, loaded, source: str | os.PathLike, *,
+                   owner: str | None = None, published: bool = False) -> PlannedJob:
+    """The job that plans with `loaded` (read from `source`) on `spec`, named `job_id`: its
+    store record on the split and benchmark version of the spec's pairs, and its submission,
+    named by the spec's name or else the archive's sha256."""
+    manifest = read_manifest(spec.directory / MANIFEST_PATH.name)
+    model = summarise_model(loaded)
+    name = spec.name or loaded.sha256[:12]
+    work = Work(job=job_id, spec=spec, loaded=loaded, source=Path(source))
+    return PlannedJob(
+        record=job_record(job_id, spec, planner_settings(spec), split=split_of(manifest),
+                          benchmark_version=manifest["benchmark_version"], published=published),
+        submission=Submission(kind=SubmissionKind.CHECKPOINT, name=name, owner=owner, content_hash=model.content_hash,
+                              archive_sha256=loaded.sha256, modalities=model.modalities, latent_dim=model.latent_dim,
+                              parameters=model.parameters),
+        spec=spec, summary_submission={"kind": SubmissionKind.CHECKPOINT, "name": name, **model.to_dict()},
+        source=str(source), work=lambda: work, provenance=checkpoint_provenance(loaded))
+
+
+def evaluate_checkpoint(checkpoint: str | os.PathLike, spec: EvaluationSpec, out_dir: Path | None = None, *,
+                        store: ResultStore | None = None, backend: Backend | None = None, job: str | None = None,
+                        owner: str | None = None, published: bool = False,
+                        on_progress: Callable[[Progress], None] | None = None,
+                        should_stop: Callable[[], bool] | None = None) -> dict | None:
+    """The metrics summary of `checkpoint` on `spec`, its units played by `backend` (default:
+    in this process) into `store` (default: a store in `out_dir`, results.sqlite, which a
+    re-run resumes from; without out_dir, one in memory), and written to
+    out_dir/metrics_summary.json when given. `job` names the job in the store (default: the
+    checkpoint's digest), `owner` and `published` its submission there. `on_progress`
+    hears of the progress as it starts and as episodes finish (driver.Driver). Returns None
+    when `should_stop()` turned true between units (cancelled); raises ChunkFailed when a
+    unit could not be played within the backend's retries, and ValueError when out_dir
+    holds an evaluation of another spec or checkpoint."""
+    loaded = load_world_model(checkpoint, threads=spec.threads)  # validated once, wherever episodes play
+    if loaded.task is not None and loaded.task != spec.task:
+        raise ValueError(f"the checkpoint was trained for task {loaded.task!r}, not {spec.task!r}")
+    planned = checkpoint_job(job or loaded.sha256[:12], spec, loaded, checkpoint, owner=owner, published=published)
+    folder = JobFolder(out_dir) if out_dir is not None else None
+    own = store is None
+    if store is None:
+        if folder is not None:
+            folder.path.mkdir(parents=True, exist_ok=True)
+        store = ResultStore(folder.path / STORE_FILE if folder is not None else MEMORY)
+    try:
+        if own and folder is not None and set(store.job_ids()) - {planned.id}:
+            raise ValueError(f"{folder.path} holds an evaluation of another spec or checkpoint; use a new folder")
+        driver = Driver(store, backend or LocalBackend(), should_stop=should_stop,
+                        on_progress=None if on_progress is None else lambda _job, progress: on_progress(progress))
+        try:
+            summary = driver.run(planned)
+        except StoreError as error:
+            if own and folder is not None:
+                raise ValueError(f"{folder.path} holds an evaluation of another spec or checkpoint; use a new "
+                                 f"folder ({error})") from None
+            raise
+        if summary is not None and folder is not None:
+            folder.write_summary(summary)
+        return summary
+    finally:
+        if own:
+            store.close()

@@ -1,21 +1,20 @@
 """The folder of one scored run: every file name, and the one reader and writer of each.
 
-A checkpoint job (written by its evaluation process, `cw_server.service.job_worker` and
-`evaluation`), a server-recorded action-stream run (written by its session, `stream`) and
-`cw-server evaluate --out` share this layout, so the queue (`cw_server.service.jobs`) reads
-every kind of run alike:
+A checkpoint job (written by the queue, cw_server.service.jobs, and its evaluation
+process, `job_worker` and `evaluation`), a server-recorded action-stream run (its session,
+`stream`) and `cw-server evaluate --out` share this layout:
 
 - job.json: the queue's record of the job, rewritten atomically on every transition;
 - checkpoint.tar: the submitted archive (checkpoint jobs);
-- spec.json: the spec and checkpoint an evaluation's episodes belong to;
-- episodes.jsonl: one row per finished episode, appended and fsynced;
-- progress.json: {done, total, eta_s} (eta_s left out for a stream run, whose pace its
-  client sets), rewritten atomically after every episode;
-- metrics_summary.json: the summary, written last: a run with one is finished;
-- log.txt: the evaluation process's output; .lock: held by the process writing the job.
+- metrics_summary.json: the summary, written from the results store once the job's summary
+  is stored there (its episodes included), for people and for rebuilding a damaged store;
+- log.txt: the evaluation process's output; .lock: held by the process writing the job;
+- results.sqlite (`cw-server evaluate` only): the run's own results store, where its
+  episodes are written as units finish and a re-run resumes from (a server's jobs write
+  the server's store, state_dir/results.sqlite).
 
-JSON files are written whole (`cw_client.shared.atomic`); a progress file that is missing or
-unreadable reads as nothing done, since progress is advisory and a status reply must not fail.
+The episodes and the progress of a run live in the results store (cw_server.eval.store),
+not here. JSON files are written whole (`cw_client.shared.atomic`).
 """
 from __future__ import annotations
 
@@ -27,14 +26,9 @@ from pathlib import Path
 from typing import IO
 
 from cw_client.shared.jsonfile import write_json
-from cw_server.eval.progress import Progress
-from cw_server.eval.summary import append_rows, cut_torn_tail, read_episodes
 
 JOB_FILE = "job.json"
 CHECKPOINT_FILE = "checkpoint.tar"
-SPEC_FILE = "spec.json"
-EPISODES_FILE = "episodes.jsonl"
-PROGRESS_FILE = "progress.json"
 SUMMARY_FILE = "metrics_summary.json"
 LOG_FILE = "log.txt"
 LOCK_FILE = ".lock"
@@ -59,18 +53,6 @@ class JobFolder:
         return self.path / CHECKPOINT_FILE
 
     @property
-    def spec_file(self) -> Path:
-        return self.path / SPEC_FILE
-
-    @property
-    def episodes_file(self) -> Path:
-        return self.path / EPISODES_FILE
-
-    @property
-    def progress_file(self) -> Path:
-        return self.path / PROGRESS_FILE
-
-    @property
     def summary_file(self) -> Path:
         return self.path / SUMMARY_FILE
 
@@ -84,37 +66,6 @@ class JobFolder:
 
     def write_job(self, record: dict) -> None:
         write_json(self.job_file, record)
-
-    def read_spec(self) -> dict | None:
-        """spec.json, None before an evaluation wrote one."""
-        return json.loads(self.spec_file.read_text()) if self.spec_file.exists() else None
-
-    def write_spec(self, identity: dict) -> None:
-        write_json(self.spec_file, identity)
-
-    def resume_episodes(self) -> list[dict]:
-        """The stored episode rows, ready for more to be appended: a line a kill left torn is
-        cut off first, so the next append starts a line of its own."""
-        cut_torn_tail(self.episodes_file)
-        return read_episodes(self.episodes_file)
-
-    def append_episodes(self, rows: list[dict]) -> None:
-        append_rows(self.episodes_file, rows)
-
-    def read_progress(self, total: int | None) -> dict:
-        """progress.json; {done: 0, total} when it is missing, torn or not an object."""
-        try:
-            progress = json.loads(self.progress_file.read_text())
-        except (OSError, ValueError):
-            progress = None
-        return progress if isinstance(progress, dict) else {"done": 0, "total": total}
-
-    def write_progress(self, progress: Progress, *, timed: bool = True) -> None:
-        """PROGRESS as {done, total, eta_s}; without eta_s when not TIMED (a stream run)."""
-        data = progress.to_dict()
-        if not timed:
-            del data["eta_s"]
-        write_json(self.progress_file, data)
 
     def has_summary(self) -> bool:
         return self.summary_file.exists()

@@ -18,7 +18,7 @@ class Progress:
     last: dict | None = field(default=None)  # the last finished episode's record
 
     def to_dict(self) -> dict:
-        """The form of progress.json and of `job_status`'s progress."""
+        """The form of a job's progress in the results store and in `job_status`."""
         return {"done": self.done, "total": self.total, "eta_s": self.eta_s}
 
 

@@ -15,9 +15,12 @@ Two kinds of session play pairs:
 * `ScoredRun` (`run_begin`): the server-recorded run. The pairs and their order are fixed
   here, one episode at a time: `reset` starts the next episode and is refused once the
   current one has been stepped and is not over (a failed attempt cannot be erased); a step
-  says only `done` until the episode has ended, then its errors and success. Each finished
-  episode is appended to the run's job folder, and after the last one the metrics summary
-  is written there with the same code as a checkpoint job (`summary`, `cw_client.shared.metrics`).
+  says only `done` until the episode has ended, then its errors and success. The run is a
+  job of the results store (opened there when the run begins): each finished episode is
+  written into the store with the run's progress, and after the last one the metrics
+  summary, computed with the same code as a checkpoint job's (`summary`,
+  `cw_client.shared.metrics`), is stored and then written to the run's job folder from the
+  store.
 
 No torch here: a session worker never imports it (tests/service/test_scored_runs.py).
 """
@@ -27,11 +30,24 @@ import time
 from pathlib import Path
 
 from cw_client.shared.metrics import summarise_episodes
-from cw_server.data.pairs import BENCHMARK_DIR, Pair, TaskPairs, goal_observation, load_pairs, restore_pair
+from cw_client.shared.vocabulary import SubmissionKind
+from cw_server.data.pairs import (
+    BENCHMARK_DIR,
+    MANIFEST_PATH,
+    Pair,
+    TaskPairs,
+    goal_observation,
+    load_pairs,
+    read_manifest,
+    restore_pair,
+    split_of,
+)
 from cw_server.env import make_env
 from cw_server.eval.job_folder import JobFolder
 from cw_server.eval.progress import Progress
 from cw_server.eval.records import EpisodeRecord, record_step, start_record, wire_record
+from cw_server.eval.spec import full_slice
+from cw_server.eval.store import JobRecord, ResultStore, Submission
 from cw_server.eval.summary import benchmark_block, provenance
 from cw_server.provenance import now
 from cw_server.sim.controller import validate_action
@@ -118,11 +134,14 @@ class StreamEpisode:
 
 
 class ScoredRun:
-    """A server-recorded run: `plan` fixes the pairs ([(offset, wire pair)], in play order),
-    results go to `folder` (the run's job folder)."""
+    """A server-recorded run: `plan` fixes the pairs ([(offset, wire pair)], in play order);
+    the run is job `job` (owned by `owner`) of the results store at `store`, which it opens
+    there and writes its episodes, progress and summary into; the summary also goes to
+    `folder` (the run's job folder) once it is stored."""
 
     def __init__(self, task: str, plan: list[tuple[int, int]], modalities: tuple[str, ...], folder: Path, *,
-                 submission: dict, pairs_per_offset: int | None, directory: Path = BENCHMARK_DIR) -> None:
+                 submission: dict, pairs_per_offset: int | None, store: Path, job: str, owner: str | None = None,
+                 directory: Path = BENCHMARK_DIR) -> None:
         if not plan:
             raise ValueError("a scored run needs at least one pair")
         self.task, self.folder, self.directory = task, JobFolder(Path(folder)), directory
@@ -130,10 +149,29 @@ class ScoredRun:
         pairs: TaskPairs = load_pairs(task, directory)
         by_offset = {o: pairs.with_offset(o) for o in {offset for offset, _ in plan}}
         self.plan = [by_offset[offset][index] for offset, index in plan]
-        self.env = make_env(task, modalities=modalities)
+        self.job = job
+        self.store = ResultStore(store)
+        try:
+            self.store.open_job(self._job_record(), Submission(kind=SubmissionKind.STREAM, name=self.submission["name"],
+                                                               owner=owner, modalities=tuple(modalities)),
+                                created=now())
+            self.env = make_env(task, modalities=modalities)
+        except BaseException:
+            self.store.close()
+            raise
         self.current: PairEpisode | None = None
         self.records: list[dict] = []
         self.started, self.clock = now(), time.perf_counter()
+
+    def _job_record(self) -> JobRecord:
+        """The run as the store records it: exactly its pairs, seed 0, no planner."""
+        offsets = list(dict.fromkeys(pair.offset for pair in self.plan))
+        pairs = {str(o): [pair.pair for pair in self.plan if pair.offset == o] for o in offsets}
+        manifest = read_manifest(self.directory / MANIFEST_PATH.name)
+        return JobRecord(id=self.job, task=self.task, benchmark_version=manifest["benchmark_version"],
+                         offsets=tuple(offsets), pairs=pairs, seeds=(0,),
+                         full=full_slice(self.task, pairs, self.directory), pairs_per_offset=self.pairs_per_offset,
+                         split=split_of(manifest))
 
     @property
     def episodes(self) -> int:
@@ -170,8 +208,10 @@ class ScoredRun:
         record = self.current.wire_record()
         assert record is not None, "a stepped episode has a record"
         self.records.append(record)
-        self.folder.append_episodes([{"unit": 0, "record": record}])
-        self.folder.write_progress(Progress(done=len(self.records), total=self.episodes), timed=False)
+        self.store.add_episodes(self.job, [record])
+        untimed = Progress(done=len(self.records), total=self.episodes).to_dict()
+        del untimed["eta_s"]  # a client paces a stream run: no ETA
+        self.store.set_progress(self.job, untimed)
         if self.finished:
             self._write_summary()
         return {**reply, **where, "run_finished": self.finished}
@@ -184,9 +224,13 @@ class ScoredRun:
                                                                self.directory))
         summary["provenance"] = provenance(self.started, time.perf_counter() - self.clock, threads=1,
                                            directory=self.directory)
-        self.folder.write_summary(summary)
+        self.store.finish(self.job, summary, finished=now())
+        stored = self.store.summary(self.job)
+        assert stored is not None  # just stored
+        self.folder.write_summary(stored)
 
     def close(self) -> dict:
         self.env.close()
+        self.store.close()
         return {"record": self.records[-1] if self.records else None, "episodes_played": len(self.records),
                 "episodes": self.episodes, "finished": self.finished}

@@ -1,54 +1,19 @@
-"""What every scored run writes, whoever chose its actions: the episodes file, the
-`benchmark` block and the provenance of its metrics summary.
+"""What every scored run's summary holds beside its metrics, whoever chose its actions: the
+`benchmark` block, the provenance, and the summary of a planned job (`summarise`).
 
-Checkpoint jobs (evaluation.py) and server-recorded action-stream runs (stream.py) write
-their results through these functions into the same folder layout (`job_folder`), so a
-stored run of either kind is read, listed and ranked alike. The summary itself is
-`cw_client.shared.metrics.summarise_episodes`, the one metrics function. Torch-free: session
-workers write scored runs.
+Checkpoint jobs and batches (driver.py) and server-recorded action-stream runs (stream.py)
+build their summaries with these, so a stored run of either kind is read, listed and
+ranked alike. The metrics themselves are `cw_client.shared.metrics.summarise_episodes`, the
+one metrics function. Torch-free: session workers write scored runs.
 """
 from __future__ import annotations
 
-import json
-import os
 from pathlib import Path
 
-from cw_client.shared.atomic import append_to
 from cw_client.shared.metrics import summarise_episodes
 from cw_server.data.pairs import BENCHMARK_DIR, MANIFEST_PATH, PAPER_SLICE, read_manifest, split_of
 from cw_server.eval.spec import EvaluationSpec
 from cw_server.provenance import now, software_versions
-
-
-def read_episodes(path: Path) -> list[dict]:
-    """Rows of a possibly torn episodes file: a partial last line (killed mid-write) is dropped."""
-    if not path.exists():
-        return []
-    rows = []
-    for line in path.read_text().splitlines():
-        try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:
-            break
-    return rows
-
-
-def cut_torn_tail(path: Path) -> None:
-    """Drop a last line without its newline (a kill mid-write), so the next append starts a
-    line of its own instead of gluing a good row onto the torn one."""
-    if not path.exists():
-        return
-    data = path.read_bytes()
-    if data and not data.endswith(b"\n"):
-        with open(path, "r+b") as f:
-            f.truncate(data.rfind(b"\n") + 1)
-            os.fsync(f.fileno())
-
-
-def append_rows(path: Path, rows: list[dict]) -> None:
-    """Append rows to an episodes file, fsynced (a kill loses no finished row), all of them
-    or none (a full disk leaves no torn row; the OSError is raised)."""
-    append_to(path, "".join(json.dumps(row) + "\n" for row in rows).encode(), fsync=True)
 
 
 def benchmark_block(task: str, offsets, pairs_per_offset: int | None, pairs: dict[int, list[int]],

@@ -1,18 +1,21 @@
 """Checkpoint evaluation jobs: a durable queue on disk and one evaluation process per job.
 
 A job is a checkpoint evaluation or a server-recorded action-stream run (kind "stream",
-played by a session, see cw_server/eval/stream.py); both finish through `_finish`, from the
-same folder layout, so `results` lists them side by side. Each job is a folder
-state_dir/jobs/<id>/ (`cw_server.eval.job_folder`, its files and their one reader and
-writer) holding job.json (its state, rewritten atomically on every transition),
-checkpoint.tar, and what the evaluation writes there: spec.json, episodes.jsonl (appended
-per chunk), progress.json (per episode, with an ETA) and metrics_summary.json. A finished
-job's submission, episodes and summary are recorded in the results store
-(cw_server.eval.store) before the job is marked done, and `results` reads the store, so
-batch entries and baselines are listed beside uploaded checkpoints.
-Jobs run in their own process (`python -m cw_server.service.job_worker FOLDER`), so a
-crash or a cancel kills nothing else. Killing the server loses no finished result: on
-start, queued and running jobs are queued again and resume from their episodes file.
+played by a session, see cw_server/eval/stream.py). The queue only schedules: it keeps
+each job's record, state_dir/jobs/<id>/job.json (`cw_server.eval.job_folder`, rewritten
+atomically on every transition, beside the submitted checkpoint.tar and the process's
+log.txt), starts and reaps the processes, and answers from the results store
+(cw_server.eval.store). The episodes, the progress and the summary are written into the
+store by whoever plays the job, as they happen: a checkpoint job's own process
+(`python -m cw_server.service.job_worker FOLDER --store ...`, the one pipeline of
+cw_server.eval.driver), a stream run's session process. So `job_status` reads a job's
+progress from the store, `job_result` its summary, and `results` every finished entry,
+batch entries and baselines beside uploaded checkpoints. A job is done once its summary
+is in the store (its process also writes it to the folder's metrics_summary.json, for
+people and for rebuilding a damaged store, state_doctor.py).
+Jobs run in their own process, so a crash or a cancel kills nothing else. Killing the
+server loses no finished result: on start, queued and running jobs are queued again and
+resume from the episodes the store holds.
 A job process that dies while the server runs is started again the same way, at most
 `retries` times, before the job fails; a model that fails (EXIT_MODEL_FAILED: NaN or
 infinity out, a wrong shape) fails its job at once, since a restart would fail the same
@@ -137,8 +140,9 @@ JOB_FIELDS = {f.name for f in fields(Job)}
 
 
 def store_entry(job: Job, summary: dict) -> tuple[JobRecord, Submission]:
-    """How a finished job (a checkpoint evaluation or a stream run) is described in the
-    results store; the slice is judged against the split the job was scored on."""
+    """How a finished job's folder (its metrics_summary.json) is described in the results
+    store, for a state dir from before the store or a store rebuilt from the folders; the
+    slice is judged against the split the job was scored on."""
     benchmark, model = summary["benchmark"], summary["submission"]
     directory = job.spec.get("benchmark")
     full = full_slice(job.task, benchmark["pairs"], *([Path(directory)] if directory else []))
@@ -176,15 +180,15 @@ class JobQueue:
                 continue  # a folder left by a crash before its first record: nothing was promised
             self.jobs[job.id] = job
             if job.state == RUNNING and job.kind == SubmissionKind.STREAM:  # its session died with the server
-                if self.job_folder(job.id).has_summary():
+                if self.store.has_summary(job.id):
                     self._finish(job, DONE, None)
                 else:
                     self._finish(job, CANCELLED, "the server stopped during the run; the episodes played are kept")
             elif job.state == RUNNING:
-                job.state = QUEUED  # interrupted by a server stop: resume from its episodes file
+                job.state = QUEUED  # interrupted by a server stop: resume from the episodes in the store
                 self._save(job)
-            if job.state == DONE and not self.store.has_summary(job.id):
-                self._record(job)  # a state dir from before the store
+            if job.state == DONE and not self.store.has_summary(job.id) and self.job_folder(job.id).has_summary():
+                self._import(job)  # a state dir from before the store, or a store rebuilt (state_doctor)
 
     def job_folder(self, job_id: str) -> JobFolder:
         return JobFolder(self.directory / job_id)
@@ -245,7 +249,7 @@ class JobQueue:
 
     def status(self, job_id: str, caller: Caller) -> dict:
         job = self.get(job_id, caller)
-        progress = self.job_folder(job.id).read_progress(job.total)
+        progress = self.store.progress(job.id) or {"done": 0, "total": job.total}  # none yet: not started
         return {"job": job.id, "name": job.name, "task": job.task, "state": job.state, "progress": progress,
                 "submitted": job.submitted, "started": job.started, "finished": job.finished,
                 "message": job.message, "restarts": job.restarts, "published": job.published,
@@ -260,9 +264,10 @@ class JobQueue:
             raise Cancelled(f"job {job.id} was cancelled")
         if job.state == FAILED:
             raise FailedPrecondition(f"job {job.id} failed: {job.message}")
-        if job.state != DONE:
+        summary = self.store.summary(job.id) if job.state == DONE else None
+        if summary is None:
             raise FailedPrecondition(f"job {job.id} is {job.state}; its result exists once it is done")
-        return {"summary": self.job_folder(job.id).read_summary()}
+        return {"summary": summary}
 
     def cancel(self, job_id: str, caller: Caller) -> dict:
         """Cancel without waiting: the process gets SIGTERM now and is reaped by `tick`."""
@@ -293,7 +298,10 @@ class JobQueue:
         baselines): published ones for everyone, unpublished ones for their owner."""
         return {"results": [row for row in self.store.entries() if row["published"] or may_see(caller, row["owner"])]}
 
-    def _record(self, job: Job) -> None:
+    def _import(self, job: Job) -> None:
+        """A finished job's folder summary (its episodes inside) into the store: the one place
+        the queue reads a summary file, for a state dir from before the store or a store that
+        state_doctor rebuilt. Jobs finished since write the store themselves."""
         summary = self.job_folder(job.id).read_summary()
         job.split = summary["benchmark"].get("split", job.split)
         job.benchmark_version = summary["benchmark"]["version"]
@@ -301,13 +309,17 @@ class JobQueue:
         self.store.record_result(record, submission, summary, created=job.submitted, finished=job.finished or now())
 
     def _finish(self, job: Job, state: str, message: str | None) -> None:
-        """Mark the job final (DONE once its results are in the store). A full or failing disk
-        raises and changes nothing, so the job is finished again once it has passed."""
+        """Mark the job final: DONE only once its summary is in the store (its process put it
+        there), and with the store's `published` made the queue's, which the owner may have
+        changed while the job ran. A full or failing disk raises and changes nothing, so the
+        job is finished again once it has passed."""
         finished = now()
         if state == DONE:
             try:
-                self._record(job)  # in the store before job.json says done: a crash in between re-plays nothing
-            except (StoreError, sqlite3.Error, OSError, ValueError, KeyError) as error:
+                if not self.store.has_summary(job.id):
+                    raise StoreError("the store holds no summary of it")
+                self.store.set_published(job.id, job.published)
+            except (StoreError, sqlite3.Error) as error:
                 if disk_error(error, "the results") is not None:
                     raise
                 state, message = FAILED, f"its results could not be stored: {error}"
@@ -332,7 +344,8 @@ class JobQueue:
             folder = self.job_folder(job.id)
             with open(folder.log_file, "ab") as output:
                 self.running[job.id] = subprocess.Popen(
-                    [sys.executable, "-m", "cw_server.service.job_worker", str(folder.path), *self.backend_args],
+                    [sys.executable, "-m", "cw_server.service.job_worker", str(folder.path),
+                     "--store", str(self.store.path), *self.backend_args],
                     stdout=output, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, preexec_fn=die_with_parent)
             job.state, job.started = RUNNING, job.started or now()  # even when unsaved: it runs, and a
             try:  # restarted server finds it queued on disk and resumes it
@@ -342,7 +355,7 @@ class JobQueue:
 
     def _exited(self, job: Job, code: int) -> None:
         """The job's process exited with CODE: the job is done, queued again or failed."""
-        if code == 0 and self.job_folder(job.id).has_summary():
+        if code == 0 and self.store.has_summary(job.id):
             self._finish(job, DONE, None)
             return
         tail = self.log_tail(job.id)
@@ -351,7 +364,7 @@ class JobQueue:
             self._finish(job, FAILED, f"the model failed (not retried: it would fail again): {last}")
             return
         reason = f"evaluation exited with status {code}: {last}"
-        if job.restarts < self.retries and code != EXIT_CHUNK_FAILED:  # resume from the episodes on disk
+        if job.restarts < self.retries and code != EXIT_CHUNK_FAILED:  # resume from the episodes in the store
             self._update(job, state=QUEUED, restarts=job.restarts + 1, message=f"restarted after: {reason}")
         else:
             self._finish(job, FAILED, reason)

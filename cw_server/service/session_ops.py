@@ -112,6 +112,7 @@ class SessionOps:
         submission = {"kind": SubmissionKind.STREAM, "name": spec.name, "job": job.id, "modalities": list(modalities)}
         inner = {"id": request["id"], "op": "run_begin", "body": {
             "task": task, "plan": plan, "modalities": list(modalities), "folder": str(self.jobs.folder(job.id)),
+            "store": str(self.jobs.store.path), "job": job.id, "owner": caller.user,
             "submission": submission, "pairs_per_offset": spec.pairs_per_offset,
             "benchmark": str(self.scored.directory)}}
         self.sessions.start(token, info, caller.user, (route, inner, entry), run=job.id)
@@ -124,9 +125,9 @@ class SessionOps:
         self.sessions.forward(session, (route, {"id": request["id"], "op": request["op"], "body": body}, entry))
 
     def _run_finished(self, session: Session) -> None:
-        """A scored run's last episode ended: its summary is written; finish its job. When the
-        disk cannot take that now, the job stays running and a restarted server finishes it
-        from its summary (jobs.py); the session goes on either way."""
+        """A scored run's last episode ended: its summary is in the results store; finish its
+        job. When the disk cannot take that now, the job stays running and a restarted server
+        finishes it from the store (jobs.py); the session goes on either way."""
         if session.run is not None:
             try:
                 self.jobs.finish_run(session.run)
@@ -140,6 +141,6 @@ class SessionOps:
         if session.run is not None and not session.run_finished:
             try:  # a full disk keeps the job running until a restarted server cancels it
                 self.jobs.abandon_run(session.run, f"the run's session ended ({reason or 'closed'}) before its "
-                                                   "last episode; the episodes played are kept in its folder")
+                                                   "last episode; the episodes played are kept in the results store")
             except (OSError, sqlite3.Error):
                 log.warning("run %s ended but its job could not be cancelled", session.run, exc_info=True)

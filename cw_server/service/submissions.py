@@ -16,6 +16,7 @@ from collections.abc import Callable
 
 from cw_client.shared.errors import FailedPrecondition, Internal, ProtocolError
 from cw_client.shared.protocol import pack, reply_error, reply_ok, unpack
+from cw_server.eval.spec import EvaluationSpec
 from cw_server.service.access import Caller, object_id
 from cw_server.service.catalogue import Catalogue
 from cw_server.service.intake import Route
@@ -47,25 +48,26 @@ class Submissions:
         body = request["body"]
         upload_id = object_id(body, "upload")
         task = self.catalogue.scored_task(body.get("task"))
-        # refuse a bad spec before validating anything
-        spec_from_body(body, task, self.job_threads, self.limits, benchmark=self.benchmark)
+        # refuse a bad spec before validating anything; the job is queued with this one
+        spec = spec_from_body(body, task, self.job_threads, self.limits, benchmark=self.benchmark)
         upload = self.uploads.verify(upload_id, caller)
         if upload.validating:
             raise FailedPrecondition(f"upload {upload.id} is already being submitted")
         charge = self.quotas.charge_submission(caller.user, task, self.jobs.queued_by(caller.user))
         upload.validating = True
         message = {"id": request["id"], "op": "validate", "body": {"path": str(upload.path)}}
-        self.validators.submit(Validation(caller.client, message, (route, request, entry, upload.id, caller, charge)))
+        self.validators.submit(Validation(caller.client, message,
+                                          (route, request, entry, upload.id, caller, charge, spec)))
 
     def _validated(self, validation: Validation, ok: bool, frame: bytes) -> None:
         """A validator's verdict (or the pool's refusal): queue the job or pass the refusal on."""
-        route, request, entry, upload_id, caller, charge = validation.context
+        route, request, entry, upload_id, caller, charge, spec = validation.context
         if not ok:
             self._refused(charge, upload_id)  # a refused checkpoint holds no upload slot
             self.complete(entry, route, frame)
             return
         try:
-            job = self._queue(request["body"], upload_id, unpack(frame)["body"], caller)
+            job = self._queue(spec, upload_id, unpack(frame)["body"], caller)
         except Exception as error:  # refused (a full disk too, jobs.add): no job, no upload; a bug: INTERNAL
             self._refused(charge, upload_id)
             if isinstance(error, ProtocolError):
@@ -82,9 +84,8 @@ class Submissions:
         self.quotas.refund(charge)
         self.uploads.discard(upload_id)
 
-    def _queue(self, body: dict, upload_id: str, checked: dict, caller: Caller) -> Job:
-        task = body["task"]
-        spec = spec_from_body(body, task, self.job_threads, self.limits, benchmark=self.benchmark)
+    def _queue(self, spec: EvaluationSpec, upload_id: str, checked: dict, caller: Caller) -> Job:
+        task = spec.task
         check_fit(checked, task, spec.rollout_precision)
         job_id = self.jobs.new_id()
         self.uploads.take(upload_id, self.jobs.folder(job_id) / "checkpoint.tar")

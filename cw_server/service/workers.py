@@ -108,7 +108,8 @@ def _session_handler() -> Callable[[dict], tuple[dict, dict]]:
         if op == "run_begin":
             run = ScoredRun(body["task"], [tuple(p) for p in body["plan"]], tuple(body["modalities"]),
                             Path(body["folder"]), submission=body["submission"],
-                            pairs_per_offset=body["pairs_per_offset"], directory=Path(body["benchmark"]))
+                            pairs_per_offset=body["pairs_per_offset"], store=Path(body["store"]), job=body["job"],
+                            owner=body["owner"], directory=Path(body["benchmark"]))
             played.append(run)
             return {}, {"episodes": run.episodes}
         if not played:

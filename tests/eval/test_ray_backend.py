@@ -22,7 +22,7 @@ from cw_server.eval.backends import make_backend
 from cw_server.eval.backends.base import Backend, ChunkFailed, ChunkResult, Work, episode_key
 from cw_server.eval.evaluation import evaluate_checkpoint
 from cw_server.eval.spec import EvaluationSpec
-from cw_server.eval.store import ResultStore
+from cw_server.eval.store import STORE_FILE, ResultStore
 from cw_server.model.checkpoint import pack_checkpoint
 from cw_server.paths import REFERENCE_CHECKPOINT, REFERENCE_TASK
 from cw_server.service.jobs import DONE, FINAL, Job, JobQueue
@@ -99,9 +99,10 @@ def test_a_job_on_ray_with_a_worker_killed_mid_job_scores_as_the_local_one(clust
     assert first.attempts == 1 and second.attempts == 2  # the killed worker's chunk was played again
     assert second.worker_pid != first.worker_pid  # by a fresh actor
     assert first.worker_pid != os.getpid()  # and not in this process
-    rows = [json.loads(line) for line in (tmp_path / "episodes.jsonl").read_text().splitlines()]
-    keys = [episode_key("j-test", row["record"]) for row in rows]
-    assert len(keys) == len(set(keys)) == len(SPEC.pairs()) * len(SPEC.seeds)
+    with ResultStore(tmp_path / STORE_FILE) as store:  # each episode stored once
+        keys = [("j-test", *key) for key in store.episode_keys("j-test")]
+        assert store.db.execute("SELECT COUNT(*) FROM episodes").fetchone()[0] == len(keys)
+    assert len(keys) == len(SPEC.pairs()) * len(SPEC.seeds)
     assert summary["provenance"]["backend"]["name"] == "ray"
     # every episode was reported once, the retried chunk's too, each before its chunk came back
     heard = [key for kind, key in backend.events if kind == "episode"]
@@ -118,14 +119,20 @@ def test_progress_moves_one_episode_at_a_time_with_chunks_in_flight_on_two_worke
     spec = EvaluationSpec(task=REFERENCE_TASK, offsets=(12,), pairs_per_offset=4, envs=2, threads=1)
     saved: list[int] = []
     done: list[int] = []
+    stores: list[ResultStore] = []
 
     def progress(p) -> None:
+        if p.last is None:  # the count the job starts from
+            assert p.done == 0
+            return
         done.append(p.done)
-        episodes = tmp_path / "episodes.jsonl"
-        saved.append(len(episodes.read_text().splitlines()) if episodes.exists() else 0)
+        if not stores:  # a second connection, as the server reads what a job process writes
+            stores.append(ResultStore(tmp_path / STORE_FILE))
+        saved.append(len(stores[0].episode_keys("j-two")))
 
     summary = evaluate_checkpoint(REFERENCE_CHECKPOINT, spec, tmp_path, backend=make_backend("ray", workers=2),
                                   job="j-two", on_progress=progress)
+    stores[0].close()
     assert summary is not None and len(summary["episodes"]) == 4
     assert done == [1, 2, 3, 4]
     assert all(d - s <= 2 for d, s in zip(done, saved, strict=True))  # 2 chunks in flight, 1 unsaved each
@@ -137,7 +144,8 @@ def test_chunks_that_keep_failing_fail_the_job_with_the_reason(cluster, tmp_path
     with pytest.raises(ChunkFailed, match="chunk 1 failed 1 times") as failure:
         evaluate_checkpoint(REFERENCE_CHECKPOINT, SPEC, tmp_path, backend=backend, job="j-fail")
     assert "Actor" in failure.value.reason  # Ray's word for the worker that died
-    assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == 1  # the first chunk is kept
+    with ResultStore(tmp_path / STORE_FILE) as store:
+        assert len(store.episode_keys("j-fail")) == 1  # the first chunk is kept
     assert not (tmp_path / "metrics_summary.json").exists()
 
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 import pytest
 
@@ -10,6 +11,7 @@ from cw_server.cli.main import main as cw_server
 from cw_server.data.pairs import OFFSETS
 from cw_server.eval.evaluation import evaluate_checkpoint
 from cw_server.eval.spec import EvaluationSpec
+from cw_server.eval.store import STORE_FILE, ResultStore
 from cw_server.model.checkpoint import save_checkpoint
 from cw_server.model.config import ModelConfig
 from cw_server.model.world_model import WorldModel
@@ -43,24 +45,29 @@ def test_evaluate_plays_a_slice_of_every_offset_and_writes_a_summary(checkpoint,
 
 def test_a_killed_evaluation_resumes_to_the_same_records(checkpoint, tmp_path):
     """An interrupted run (here: stopped after its first chunk) resumed in the same folder
-    ends with exactly the records of an uninterrupted run."""
+    ends with exactly the records of an uninterrupted run: the folder's results store is
+    the record of its episodes and the point it resumes from."""
     spec = EvaluationSpec(task="insertion_usb", offsets=(12, 24), pairs_per_offset=1, envs=1, threads=1)
     whole = evaluate_checkpoint(checkpoint, spec, tmp_path / "whole")
     calls = []
     assert evaluate_checkpoint(checkpoint, spec, tmp_path / "cut",
                                should_stop=lambda: calls.append(1) or len(calls) > 1) is None
-    assert len((tmp_path / "cut" / "episodes.jsonl").read_text().splitlines()) == 1
-    with open(tmp_path / "cut" / "episodes.jsonl", "a") as f:
-        f.write('{"unit": 1, "rec')  # a line torn by a kill mid-write
-    resumed = evaluate_checkpoint(checkpoint, spec, tmp_path / "cut")
+    with ResultStore(tmp_path / "cut" / STORE_FILE) as store:
+        (job,) = store.job_ids()
+        assert store.episode_keys(job) == {(12, 0, 0)} and not store.has_summary(job)  # the first chunk is in
+    assert not (tmp_path / "cut" / "metrics_summary.json").exists()
+    progress = []
+    resumed = evaluate_checkpoint(checkpoint, spec, tmp_path / "cut", on_progress=progress.append)
     untimed = lambda episodes: [{k: v for k, v in e.items() if k != "plan_ms_median"} for e in episodes]  # noqa: E731
     assert untimed(resumed["episodes"]) == untimed(whole["episodes"])
     assert resumed["per_offset"] == whole["per_offset"]
-    # the torn line was cut before appending: a third run finds every episode stored, once
+    assert [(p.done, p.last is None) for p in progress] == [(1, True), (2, False)]  # from the stored chunk on
+    assert json.loads((tmp_path / "cut" / "metrics_summary.json").read_text()) == resumed
+    # a third run finds every episode and the summary stored: nothing is played again
     played = []
     again = evaluate_checkpoint(checkpoint, spec, tmp_path / "cut", on_progress=played.append)
-    assert played == [] and untimed(again["episodes"]) == untimed(whole["episodes"])
-    assert len((tmp_path / "cut" / "episodes.jsonl").read_text().splitlines()) == 2
+    assert played == [] and again == resumed
+    assert "episodes.jsonl" not in os.listdir(tmp_path / "cut")
     with pytest.raises(ValueError, match="another spec"):
         evaluate_checkpoint(checkpoint, EvaluationSpec(task="insertion_usb", offsets=(12,), pairs_per_offset=1),
                             tmp_path / "cut")
@@ -105,8 +112,10 @@ def test_evaluate_writes_its_results_by_default_and_resumes_there(checkpoint, tm
     assert folder.name.startswith(f"insertion_usb-{checkpoint_sha256(checkpoint)[:12]}-")
     first = json.loads((folder / "metrics_summary.json").read_text())
     assert f"results in cw_eval/{folder.name}" in capsys.readouterr().err
-    assert cw_server(args) == 0  # the same command again: both chunks are on disk, nothing is played twice
-    assert len((folder / "episodes.jsonl").read_text().splitlines()) == 2
+    assert cw_server(args) == 0  # the same command again: both chunks are stored, nothing is played twice
+    with ResultStore(folder / STORE_FILE) as store:
+        (job,) = store.job_ids()
+        assert store.episode_keys(job) == {(12, 0, 0), (24, 0, 0)} and store.has_summary(job)
     assert json.loads((folder / "metrics_summary.json").read_text())["episodes"] == first["episodes"]
     assert cw_server([*args[:-4], "--envs", "2", "--threads", "1"]) == 0  # another spec: another folder
     assert len(list((tmp_path / "cw_eval").iterdir())) == 2

@@ -33,6 +33,33 @@ pytestmark = pytest.mark.timeout(300)
 SERVER_ARGS = ("--spare-workers", "0", "--job-threads", "1")
 TINY = {"task": TASK, "pairs_per_offset": 1, "offsets": [12]}
 TWO_CHUNKS = {**TINY, "seeds": [0, 1]}  # two planner seeds: two chunks of one episode each
+TIMING = {"plan_ms_median"}
+
+
+def untimed(episodes: list[dict]) -> list[dict]:
+    return [{k: v for k, v in e.items() if k not in TIMING} for e in episodes]
+
+
+def uninterrupted(body: dict) -> list[dict]:
+    """The episode records of the job BODY asks for (at the server's --job-threads 1), played
+    here in one go by the same pipeline: what a killed and resumed job must end with."""
+    from cw_server.eval.evaluation import evaluate_checkpoint
+    from cw_server.eval.spec import EvaluationSpec
+    from cw_server.paths import REFERENCE_CHECKPOINT
+
+    spec = EvaluationSpec(task=body["task"], offsets=tuple(body["offsets"]), pairs_per_offset=body["pairs_per_offset"],
+                          seeds=tuple(body.get("seeds", (0,))), threads=1)
+    summary = evaluate_checkpoint(REFERENCE_CHECKPOINT, spec)
+    assert summary is not None
+    return summary["episodes"]
+
+
+def played_once(folder, total: int) -> bool:
+    """No episode count the job's processes printed (log.txt, a line per finished episode)
+    appears twice, and the last is the total: a resumed process went on from what the store
+    held and played nothing again (one that started over would count 1/TOTAL again)."""
+    counts = [line for line in (folder / "log.txt").read_text().splitlines() if line.endswith(f"/{total} episodes")]
+    return len(counts) == len(set(counts)) and counts[-1:] == [f"{total}/{total} episodes"]
 
 
 @pytest.fixture(scope="module")
@@ -110,7 +137,8 @@ def test_a_job_killed_with_the_server_resumes_after_restart(state):
     wait_until(lambda: not any(pid_alive(p) for p in tree), 10, "the killed processes to be gone")
     folder = state["dir"] / "jobs" / job
     assert json.loads((folder / "job.json").read_text())["state"] == "running"
-    assert len((folder / "episodes.jsonl").read_text().splitlines()) == 1  # the first chunk is on disk
+    with ResultStore.in_state_dir(state["dir"]) as store:  # the first chunk is in the store, the summary is not
+        assert store.episode_keys(job) == {(12, 0, 0)} and not store.has_summary(job)
     assert not (folder / "metrics_summary.json").exists()
 
     server = start(state)
@@ -121,8 +149,9 @@ def test_a_job_killed_with_the_server_resumes_after_restart(state):
         summary = raw.ok("job_result", {"job": job})["summary"]
         results = raw.ok("results")["results"]
         assert raw.ok("job_result", {"job": state["first"]})["summary"] == state["summary"]
-    rows = [json.loads(line) for line in (folder / "episodes.jsonl").read_text().splitlines()]
-    assert sorted(row["unit"] for row in rows) == [0, 1], "resumed, each chunk played exactly once"
+    assert played_once(folder, 2), "resumed, each chunk played exactly once"
+    assert untimed(summary["episodes"]) == untimed(uninterrupted(TWO_CHUNKS))  # as if never killed
+    assert json.loads((folder / "metrics_summary.json").read_text()) == summary  # written from the store
     assert len(summary["episodes"]) == 2 and [s["seed"] for s in summary["per_seed"]] == [0, 1]
     assert summary["seeds"] == [0, 1]
     assert [r["job"] for r in results] == [state["first"], job]  # oldest first, nothing lost

@@ -1,18 +1,26 @@
-"""A job whose process dies resumes while the server runs; cancel never blocks the loop.
+"""A job whose process dies resumes while the server runs, from what the results store
+holds, to the records of an uninterrupted run; cancel never blocks the loop.
 
 The reference checkpoint (assets/reference/) is submitted as small jobs: one pair of
 offset 12 per planner seed, so each chunk is one short episode.
 """
 from __future__ import annotations
 
-import json
 import os
 import signal
 
 import pytest
 
 from tests.live_server import LiveServer
-from tests.service.test_job_durability import SERVER_ARGS, TINY, job_processes, submit
+from tests.service.test_job_durability import (
+    SERVER_ARGS,
+    TINY,
+    job_processes,
+    played_once,
+    submit,
+    uninterrupted,
+    untimed,
+)
 from tests.service.wire import Raw, counted, pid_alive, wait_job, wait_until
 
 pytestmark = pytest.mark.timeout(300)
@@ -35,8 +43,9 @@ def test_a_killed_job_process_resumes_from_its_last_chunk(server):
         status = wait_job(raw, job)
         assert status["state"] == "done", status
         assert status["restarts"] == 1 and counted(status) == (3, 3)
-    rows = [json.loads(line) for line in (server.state_dir / "jobs" / job / "episodes.jsonl").read_text().splitlines()]
-    assert sorted(row["unit"] for row in rows) == [0, 1, 2], "each chunk played exactly once"
+        summary = raw.ok("job_result", {"job": job})["summary"]
+    assert played_once(server.state_dir / "jobs" / job, 3), "each chunk played exactly once"
+    assert untimed(summary["episodes"]) == untimed(uninterrupted(THREE_CHUNKS))  # as if never killed
 
 
 def test_a_job_that_keeps_dying_fails_after_its_retries(server):

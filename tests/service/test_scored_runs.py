@@ -15,6 +15,7 @@ from cw_client.client import Client
 from cw_client.jobs import play_scored
 from cw_client.shared.errors import FailedPrecondition, InvalidArgument
 from cw_server.data.pairs import load_pairs
+from cw_server.eval.store import ResultStore
 from cw_server.paths import REFERENCE_TASK as TASK
 from cw_server.service.config import ServerConfig
 
@@ -116,10 +117,14 @@ def test_the_stored_run_is_a_job_whose_metrics_follow_from_its_records(client, l
         assert summary["per_offset"][offset]["success_rate"]["mean"] == sum(r["success"] for r in mine) / len(mine)
     rates = [summary["per_offset"][o]["success_rate"]["mean"] for o in ("12", "24")]
     assert summary["overall"]["success_rate"]["mean"] == pytest.approx(np.mean(rates))
-    # the job folder holds the same records, and `results` lists it beside checkpoint jobs
+    # the results store holds the same records and progress, the job folder the same summary,
+    # and `results` lists it beside checkpoint jobs
+    with ResultStore.in_state_dir(live_server.state_dir) as store:
+        assert store.episodes(run["job"]) == records
+        assert store.progress(run["job"]) == {"done": 4, "total": 4}  # a client paces the run: no ETA
     folder = Path(live_server.state_dir) / "jobs" / run["job"]
-    stored = [json.loads(line)["record"] for line in (folder / "episodes.jsonl").read_text().splitlines()]
-    assert stored == records
+    assert json.loads((folder / "metrics_summary.json").read_text()) == summary
+    assert client.job_status(run["job"])["progress"] == {"done": 4, "total": 4}
     row = next(r for r in client.results()["results"] if r["job"] == run["job"])
     assert (row["kind"], row["split"], row["success_rate"]) == ("stream", "dev", summary["overall"]["success_rate"]
                                                                 ["mean"])

@@ -1,7 +1,10 @@
 """Everybody gets the same metrics: a checkpoint scored twice through the server scores
-identically, and an action-stream run of the same pairs is scored by the same code into a
-record of the same shape."""
+identically, as it does played locally or as a batch's job (one pipeline), and an
+action-stream run of the same pairs is scored by the same code into a record of the same
+shape."""
 from __future__ import annotations
+
+import io
 
 import numpy as np
 import pytest
@@ -9,6 +12,7 @@ import pytest
 from cw_client.jobs import play_benchmark, submit_checkpoint, wait
 from cw_client.shared.metrics import summarise_episodes
 from cw_server.paths import REFERENCE_CHECKPOINT, REFERENCE_TASK
+from cw_server.service.config import ServerConfig
 
 SLICE = {"pairs_per_offset": 2, "offsets": [12]}
 TIMING = {"plan_ms_median"}
@@ -85,3 +89,36 @@ def test_a_jobs_actions_replayed_through_a_session_give_the_same_record(client, 
     assert {k: v for k, v in replayed.items() if k not in PLANNER_ONLY} == {
         k: v for k, v in planned.items() if k not in PLANNER_ONLY}
     assert planned["planning_cost"] is not None and replayed["planning_cost"] is None
+
+
+def test_a_server_job_a_local_evaluation_and_a_batch_job_end_with_the_same_records(job_summaries, tmp_path):
+    """One pipeline (cw_server/eval/driver.py) plays all three: the server's job in its own
+    process into the server's store, `cw-server evaluate`'s function into a folder's store,
+    and a batch's job of the same checkpoint and spec into a batch store. Their records,
+    metrics and summary blocks agree; only the submission's name and the times differ."""
+    from cw_server.eval.batch import run_batch
+    from cw_server.eval.batch_spec import BatchSpec, CheckpointEntry
+    from cw_server.eval.evaluation import evaluate_checkpoint
+    from cw_server.eval.spec import EvaluationSpec
+    from cw_server.eval.store import ResultStore
+
+    served = job_summaries[0]
+    threads = ServerConfig().job_threads  # what the live server's jobs plan with
+    spec = EvaluationSpec(task=REFERENCE_TASK, offsets=tuple(SLICE["offsets"]),
+                          pairs_per_offset=SLICE["pairs_per_offset"], threads=threads, name="first")
+    local = evaluate_checkpoint(REFERENCE_CHECKPOINT, spec, tmp_path / "evaluate")
+    batch = BatchSpec(name="parity", tasks=(REFERENCE_TASK,), offsets=spec.offsets,
+                      pairs_per_offset=spec.pairs_per_offset, envs=spec.envs, threads=threads,
+                      checkpoints=(CheckpointEntry(path=REFERENCE_CHECKPOINT, name="first"),))
+    with ResultStore(tmp_path / "batch.sqlite") as store:
+        run_batch(batch, store, out=io.StringIO())
+        (row,) = store.entries()
+        batched = store.summary(row["job"])
+    assert local is not None and batched is not None
+    for summary in (local, batched):
+        assert untimed(summary["episodes"]) == untimed(served["episodes"])
+        for block in ("per_offset", "overall", "per_seed", "seeds", "benchmark", "planner", "format"):
+            assert summary[block] == served[block], block
+        assert summary["submission"] == served["submission"]  # the same bytes: the uploaded archive is canonical
+        assert set(summary["provenance"]) == set(served["provenance"])
+        assert summary["provenance"]["backend"] == served["provenance"]["backend"] == {"name": "local"}

@@ -22,7 +22,7 @@ TORN = '{"id": "j-lost", "name": "m", "ta'
 
 def damaged_state(state: Path, owner: str | None = "alice") -> bytes:
     """j-done: finished and in the store, its job.json then emptied; j-lost: a torn job.json
-    and an episode, no store entry. Returns the episode file's bytes."""
+    and its checkpoint, no store entry. Returns the checkpoint file's bytes."""
     _finished_job_folder(state / "jobs", "j-done", owner)
     with ResultStore.in_state_dir(state) as store:
         JobQueue(state / "jobs", store)  # the finished job lands in the store
@@ -30,8 +30,8 @@ def damaged_state(state: Path, owner: str | None = "alice") -> bytes:
     lost = state / "jobs" / "j-lost"
     lost.mkdir()
     (lost / "job.json").write_text(TORN)
-    (lost / "episodes.jsonl").write_text('{"offset": 12, "pair": 0, "seed": 0}\n')
-    return (lost / "episodes.jsonl").read_bytes()
+    (lost / "checkpoint.tar").write_bytes(b"the submitted archive")
+    return (lost / "checkpoint.tar").read_bytes()
 
 
 def quarantined(state: Path) -> Path:
@@ -40,7 +40,7 @@ def quarantined(state: Path) -> Path:
 
 
 def test_doctor_rebuilds_a_finished_jobs_record_and_keeps_the_rest_in_quarantine(tmp_path, capsys):
-    episodes = damaged_state(tmp_path)
+    checkpoint = damaged_state(tmp_path)
     assert server_cli(["doctor", "--state-dir", str(tmp_path)]) == 1  # j-lost needs a person
     out = capsys.readouterr().out
     assert "j-done" in out and "rebuilt from the results store" in out and "j-lost" in out and "not recoverable" in out
@@ -49,7 +49,7 @@ def test_doctor_rebuilds_a_finished_jobs_record_and_keeps_the_rest_in_quarantine
     folder = quarantined(tmp_path)
     assert (folder / "jobs" / "j-done" / "job.json").read_text() == ""  # the damaged file is kept, not deleted
     assert (folder / "jobs" / "j-lost" / "job.json").read_text() == TORN
-    assert (folder / "jobs" / "j-lost" / "episodes.jsonl").read_bytes() == episodes
+    assert (folder / "jobs" / "j-lost" / "checkpoint.tar").read_bytes() == checkpoint
     assert not (tmp_path / "jobs" / "j-lost").exists()
     report = json.loads((folder / REPORT).read_text())
     assert [(Path(f["path"]).name, f["recovered"]) for f in report] == [("j-done", True), ("j-lost", False)]
