@@ -120,3 +120,13 @@ def test_the_task_table_is_the_registry():
         thing = previous if randomisation.startswith("same") else randomisation.split()[0]
         assert spec.randomisation.split()[0] == thing, (task_id, spec.randomisation, randomisation)
         previous = thing
+
+
+def test_the_published_leaderboard_is_linked_and_has_no_broken_link():
+    index = ROOT / "docs" / "leaderboard" / "index.html"
+    assert "docs/leaderboard/index.html" in README.read_text() and index.exists()
+    pages = [index, *sorted((index.parent / "tasks").glob("*.html"))]
+    for page in pages:
+        for target in re.findall(r'(?:href|src)="([^"#:]+)(?:#[^"]*)?"', page.read_text()):
+            assert (page.parent / target).resolve().exists(), f"{page.relative_to(ROOT)} links a missing {target}"
+    assert len(pages) > 1  # a page per task with entries

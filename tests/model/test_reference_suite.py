@@ -56,23 +56,36 @@ def test_an_entry_is_small_loads_for_its_cell_and_its_scores_match_its_records(e
             assert score["per_offset"][str(offset)]["success_rate"]["mean"] == pytest.approx(recounted)
 
 
+def _images(entry: Path) -> bool:
+    """An image model: its encoder resizes the camera's frame (antialiased bilinear), which
+    the ONNX opset of contactworld-onnx/1 cannot express, so `export-onnx` refuses it."""
+    return any(name in entry.name.split("__")[1].split("+") for name in ("wrist", "front"))
+
+
 @pytest.mark.parametrize("entry", ENTRIES, ids=[e.name for e in ENTRIES])
-def test_the_checkpoint_and_its_onnx_export_replay_the_recorded_episodes(entry, tmp_path):
+def test_the_checkpoint_and_its_onnx_export_replay_the_recorded_episodes(entry, tmp_path, capsys):
     task = entry.name.split("__")[0]
     exported = tmp_path / "export.onnx.tar"
-    assert main(["export-onnx", "--checkpoint", str(entry / "checkpoint"), "--out", str(exported)]) == 0
-    torch_model, onnx_model = load_world_model(entry / "checkpoint").model, load_world_model(exported).model
+    status = main(["export-onnx", "--checkpoint", str(entry / "checkpoint"), "--out", str(exported)])
+    if _images(entry):  # refused with the reason, nothing written
+        assert status == 2 and "no ONNX form" in capsys.readouterr().err and not exported.exists()
+    else:
+        assert status == 0
+    torch_model = load_world_model(entry / "checkpoint").model
+    onnx_model = None if _images(entry) else load_world_model(exported).model
     pairs = [load_pairs(task).with_offset(12)[i] for i in FIRST_CHUNK]
     recorded = {e["pair"]: e for e in _score(entry, "paper")["episodes"] if e["offset"] == 12}
     envs = [make_env(task, modalities=torch_model.config.modalities) for _ in pairs]
     try:
         torch_records = run_pairs_parallel(envs, CEMPlanner(torch_model, CEMConfig(seed=0)), pairs, threads=1)
-        onnx_records = run_pairs_parallel(envs, CEMPlanner(onnx_model, CEMConfig(seed=0)), pairs, threads=1)
+        onnx_records = [] if onnx_model is None else \
+            run_pairs_parallel(envs, CEMPlanner(onnx_model, CEMConfig(seed=0)), pairs, threads=1)
     finally:
         for env in envs:
             env.close()
-    for pair, ours, exported_run in zip(pairs, torch_records, onnx_records, strict=True):
+    for pair, ours in zip(pairs, torch_records, strict=True):
         assert (ours.success, ours.steps) == (recorded[pair.pair]["success"], recorded[pair.pair]["steps"])
+    for ours, exported_run in zip(torch_records, onnx_records, strict=False):
         assert (exported_run.success, exported_run.steps) == (ours.success, ours.steps)
         # the same first plans; later, a near tie between two candidates' costs (float32
         # kernels differ by ~1e-6) may pick other elites, as any two runtimes may
