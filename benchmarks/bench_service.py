@@ -15,6 +15,11 @@ Every figure is measured in this run, including its baseline:
     The loopback path is measured twice, against a plain server and against a second one
     run with `--auth` (CURVE encryption and authentication, keys made for this run), each
     compared with its own in-process rounds;
+  * where a loopback step's time goes, from the same rounds (Linux: /proc/PID/task/*/schedstat
+    and status): per step, the CPU time and the run-queue wait (runnable, not running) of
+    the client (this process, its ZeroMQ thread included), the server process (loop and
+    ZeroMQ thread) and the session worker, and how often each was woken (voluntary context
+    switches), beside the CPU and wait of the in-process steps;
   * a per-step cost breakdown for the same observations: packing a step reply (what the
     worker adds), unpacking it (what the client adds), and the rest of the round trip
     (pipe + server loop + ZeroMQ);
@@ -57,7 +62,7 @@ from cw_client.shared.protocol import pack, reply_ok, unpack
 from cw_server.eval.stream import StreamEpisode
 from cw_server.service.key_files import write_key_pair
 from cw_server.service.launcher import ServerProcess
-from tests.service.wire import wait_children_idle
+from tests.service.wire import children, wait_children_idle
 
 TASK, OFFSET, PAIR = "insertion_usb", 48, 0
 PC_FF = (POINTCLOUD, tactile_force_field_key("right"))
@@ -99,9 +104,14 @@ def timed_steps(reset, step, done, steps: int) -> list[float]:
     return spent
 
 
+def episode_over(episode: StreamEpisode) -> bool:
+    """True before the first reset and once the episode has ended (success or budget)."""
+    record = episode.episode.record
+    return record is None or record.done
+
+
 def in_process_round(episode: StreamEpisode, steps: int) -> list[float]:
-    return timed_steps(episode.reset, lambda: episode.step(ACTION), lambda: episode.done or episode.record is None,
-                       steps)
+    return timed_steps(episode.reset, lambda: episode.step(ACTION), lambda: episode_over(episode), steps)
 
 
 def loopback_round(client: Session, steps: int) -> list[float]:
@@ -125,12 +135,55 @@ def breakdown(modalities: tuple[str, ...], samples: int = 30) -> dict[str, float
             unpack(frame)
             unpack_ms.append(1e3 * (time.perf_counter() - start))
             size = len(frame)
-            if episode.done:
+            if result["done"]:
                 episode.reset()
     finally:
         episode.close()
     return {"step": statistics.median(step_ms), "pack": statistics.median(pack_ms),
             "unpack": statistics.median(unpack_ms), "bytes": size}
+
+
+def sched(pid: int) -> tuple[float, float, int]:
+    """(CPU seconds, run-queue wait seconds, voluntary context switches) of all threads of PID
+    so far; zeros where /proc does not say (not Linux, or the process is gone)."""
+    cpu = wait = 0.0
+    woken = 0
+    try:
+        tasks = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return 0.0, 0.0, 0
+    for task in tasks:
+        try:
+            run_ns, wait_ns, _ = Path(f"/proc/{pid}/task/{task}/schedstat").read_text().split()
+            status = Path(f"/proc/{pid}/task/{task}/status").read_text()
+        except (OSError, ValueError):
+            continue
+        cpu, wait = cpu + int(run_ns) / 1e9, wait + int(wait_ns) / 1e9
+        woken += next((int(line.split()[1]) for line in status.splitlines()
+                       if line.startswith("voluntary_ctxt_switches")), 0)
+    return cpu, wait, woken
+
+
+class Sched:
+    """Sums of `sched` deltas over timed rounds, per process name."""
+
+    def __init__(self) -> None:
+        self.total: dict[str, list[float]] = {}
+
+    def around(self, pids: dict[str, int], run):
+        before = {name: sched(pid) for name, pid in pids.items()}
+        result = run()
+        for name, pid in pids.items():
+            after = sched(pid)
+            row = self.total.setdefault(name, [0.0, 0.0, 0.0])
+            for i in range(3):
+                row[i] += after[i] - before[name][i]
+        return result
+
+    def per_step(self, name: str, steps: int) -> tuple[float, float, float]:
+        """(CPU ms, wait ms, wake-ups) per step of `name`."""
+        cpu, wait, woken = self.total.get(name, [0.0, 0.0, 0.0])
+        return 1e3 * cpu / steps, 1e3 * wait / steps, woken / steps
 
 
 def settle(server: ServerProcess) -> None:
@@ -144,17 +197,24 @@ def compare(server: ServerProcess, modalities: tuple[str, ...], steps: int, roun
     client = Session(server.address, modalities, curve=server.curve)
     settle(server)
     per_round = max(1, steps // rounds)
+    me, loop = os.getpid(), server.process.pid
+    processes = {"client": me, "server": loop, **{f"child {pid}": pid for pid in children(loop)}}
+    spent = Sched()
     try:
         in_process_round(episode, 5)  # warm-up, both paths
         loopback_round(client, 5)
         local, remote = [], []
         for _ in range(rounds):
-            local += in_process_round(episode, per_round)
-            remote += loopback_round(client, per_round)
+            local += spent.around({"in-process": me}, lambda: in_process_round(episode, per_round))
+            remote += spent.around(processes, lambda: loopback_round(client, per_round))
     finally:
         episode.close()
         client.close()
-    return {"steps": len(local),
+    busiest = max((name for name in spent.total if name.startswith("child")), key=lambda n: spent.total[n][0],
+                  default=None)  # the session worker: the server's other children are idle spares
+    where = {name: spent.per_step(name, len(local)) for name in ("in-process", "client", "server")}
+    where["worker"] = spent.per_step(busiest, len(local)) if busiest else (0.0, 0.0, 0.0)
+    return {"steps": len(local), "where": where,
             "in_process": len(local) / sum(local), "loopback": len(remote) / sum(remote),
             "in_process_median": 1.0 / statistics.median(local), "loopback_median": 1.0 / statistics.median(remote),
             "in_process_ms": 1e3 * statistics.median(local), "loopback_ms": 1e3 * statistics.median(remote)}
@@ -226,12 +286,25 @@ def main() -> None:
             print("| observations | CURVE | in-process steps/s | loopback steps/s | loopback / in-process "
                   "| median step ms in-process / loopback | ratio of medians |")
             print("| --- | --- | ---: | ---: | ---: | ---: | ---: |")
+            where: dict[tuple[str, str], dict] = {}
             for label, modalities in (("pointcloud + force field (right)", PC_FF), ("all six", ALL_MODALITIES)):
                 for security, target in (("off", server), ("on", secure)):
                     r = compare(target, modalities, args.steps, args.rounds)
                     print(f"| {label} | {security} | {r['in_process']:.1f} | {r['loopback']:.1f} | "
                           f"{r['loopback'] / r['in_process']:.3f} | {r['in_process_ms']:.2f} / {r['loopback_ms']:.2f} "
                           f"| {r['loopback_median'] / r['in_process_median']:.3f} |", flush=True)
+                    where[(label, security)] = r["where"]
+            print()
+            print("Where a step's time goes (per step, the same rounds): CPU ms / run-queue wait ms / wake-ups")
+            print()
+            print("| observations | CURVE | in-process | loopback: client | server | session worker "
+                  "| chain CPU beyond the in-process step |")
+            print("| --- | --- | ---: | ---: | ---: | ---: | ---: |")
+            for (label, security), parts in where.items():
+                cells = [f"{cpu:.2f} / {wait:.2f} / {woken:.1f}" for cpu, wait, woken in
+                         (parts[name] for name in ("in-process", "client", "server", "worker"))]
+                extra = parts["client"][0] + parts["server"][0] + parts["worker"][0] - parts["in-process"][0]
+                print(f"| {label} | {security} | {' | '.join(cells)} | {extra:.2f} |", flush=True)
             secure.stop()
             print()
             print("| observations | reply bytes | step ms | pack reply ms | unpack reply ms |")
