@@ -185,7 +185,9 @@ class Client:
             remaining_ms = (deadline - time.monotonic()) * 1000
             if remaining_ms <= 0 or not sock.poll(int(remaining_ms), zmq.POLLIN):
                 return None
-            reply = _decode_reply(sock.recv())
+            # copy=False: the frame is decoded straight from ZeroMQ's buffer; a copy of a large
+            # reply first (1.5 MB with all six observations) cost more than the decoding itself
+            reply = _decode_reply(sock.recv(copy=False).buffer)
             self._answered = True
             if reply is not None and (reply.get("id") == request_id
                                       or (reply.get("id") is None and reply.get("ok") is False)):
@@ -316,7 +318,7 @@ class Client:
         return cast(ResultsReply, self.call("results"))
 
 
-def _decode_reply(frame: bytes) -> dict | None:
+def _decode_reply(frame: bytes | memoryview) -> dict | None:
     try:
         reply = unpack(frame)
     except InvalidArgument:

@@ -8,6 +8,7 @@ module, so client and server can never disagree on the format.
 """
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import msgpack
@@ -65,10 +66,10 @@ def decode_array(value: dict) -> np.ndarray:
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise InvalidArgument("array data must be msgpack bin (raw bytes)")
     dtype = DTYPES[code]
-    expected = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    expected = math.prod(shape) * dtype.itemsize  # exact ints: numpy's prod took 3 us of a 5 us decode
     if len(data) != expected:
         raise InvalidArgument(f"array data holds {len(data)} bytes; shape {list(shape)} of {code} needs {expected}")
-    return np.frombuffer(bytes(data), dtype=dtype).reshape(shape).copy()
+    return np.frombuffer(data, dtype=dtype).reshape(shape).copy()
 
 
 def _to_wire(obj: Any) -> Any:
@@ -106,7 +107,29 @@ def pack(obj: Any) -> bytes:
     return msgpack.packb(_to_wire(obj), use_bin_type=True)
 
 
-def unpack(frame: bytes, *, max_bytes: int = MAX_MESSAGE_BYTES) -> Any:
+class FramePacker:
+    """Packs frames exactly as `pack` does, into one buffer kept from frame to frame.
+
+    `view(obj)` is a memoryview of the frame, valid until the next `view`: no buffer is
+    allocated and grown for each frame, and the frame is not copied into a bytes object, for
+    a process that writes every frame somewhere else at once (a session worker's replies,
+    cw_server/service/worker_pipe.py). The buffer keeps the size of the largest frame."""
+
+    def __init__(self) -> None:
+        self._packer = msgpack.Packer(use_bin_type=True, autoreset=False)
+        self._view: memoryview | None = None
+
+    def view(self, obj: Any) -> memoryview:
+        if self._view is not None:
+            self._view.release()  # the packer refuses to change a buffer that is still exported
+            self._view = None
+        self._packer.reset()
+        self._packer.pack(_to_wire(obj))
+        self._view = self._packer.getbuffer()
+        return self._view
+
+
+def unpack(frame: bytes | memoryview, *, max_bytes: int = MAX_MESSAGE_BYTES) -> Any:
     """One msgpack frame -> Python object with arrays decoded; InvalidArgument for anything
     that is not exactly one well-formed msgpack value within the limits."""
     return decode_values(unpack_frame(frame, max_bytes=max_bytes))
@@ -119,7 +142,7 @@ def decode_values(obj: Any) -> Any:
     return _from_wire(obj)
 
 
-def unpack_frame(frame: bytes, *, max_bytes: int = MAX_MESSAGE_BYTES) -> Any:
+def unpack_frame(frame: bytes | memoryview, *, max_bytes: int = MAX_MESSAGE_BYTES) -> Any:
     """One msgpack frame -> plain msgpack values (arrays still maps)."""
     if len(frame) > max_bytes:
         raise InvalidArgument(f"message of {len(frame)} bytes exceeds the {max_bytes}-byte limit")

@@ -88,6 +88,8 @@ class Server:
         self.housekeeping_due = 0.0
         self.context = zmq.Context()
         self.socket = self._bind()
+        self._polled: tuple[Worker, ...] | None = None  # the workers `_poll` was built for
+        self._poll: tuple[zmq.Poller, dict[int, Worker]] = (zmq.Poller(), {})
         self.outbox = Outbox(self.socket, self.replies, self.audit, max_unread=config.max_unread_reply_bytes)
         self.session_ops = SessionOps(config, practice=self.practice, scored=self.catalogue, jobs=self.jobs,
                                       quotas=self.quotas, audit=self.audit, replies=self.replies, outbox=self.outbox)
@@ -141,13 +143,22 @@ class Server:
     def _workers(self) -> list[Worker]:
         return self.sessions.workers() + self.validators.workers()
 
+    def _poller(self) -> tuple[zmq.Poller, dict[int, Worker]]:
+        """The poller of the socket and every worker's pipe, built again only when the workers
+        changed (a session opened or ended, a validator replaced), not on every wake-up."""
+        workers = tuple(self._workers())
+        if workers != self._polled:
+            poller = zmq.Poller()
+            poller.register(self.socket, zmq.POLLIN)
+            by_fd = {}
+            for worker in workers:
+                by_fd[worker.fileno()] = worker
+                poller.register(worker.fileno(), zmq.POLLIN)
+            self._polled, self._poll = workers, (poller, by_fd)
+        return self._poll
+
     def _poll_once(self) -> None:
-        poller = zmq.Poller()
-        poller.register(self.socket, zmq.POLLIN)
-        by_fd = {}
-        for worker in self._workers():
-            by_fd[worker.fileno()] = worker
-            poller.register(worker.fileno(), zmq.POLLIN)
+        poller, by_fd = self._poller()
         try:
             events = dict(poller.poll(self.config.poll_ms))
         except zmq.ZMQError:

@@ -1,11 +1,12 @@
 """Worker processes that do the slow work while the socket loop stays responsive.
 
 A worker is a spawned process with a duplex pipe. It handles one request at a time and
-answers each with two messages: a small header the server loop reads ({ok, done, t,
-closed}) and the complete reply frame for the client, packed once, in the worker, with
-the protocol codec. Nothing is pickled across the pipe: both directions carry msgpack
-frames of the wire format. Spawning (not forking) keeps PyBullet and torch state out of
-the parent and lets a crashed worker take down nothing but its own session.
+answers each with a small header the server loop reads ({ok, done, t, closed}) and the
+complete reply frame for the client, packed once, in the worker, with the protocol codec,
+both in one message (worker_pipe.py: large frames through shared memory). Nothing is
+pickled across the pipe: both directions carry msgpack frames of the wire format.
+Spawning (not forking) keeps PyBullet and torch state out of the parent and lets a crashed
+worker take down nothing but its own session.
 """
 from __future__ import annotations
 
@@ -20,9 +21,10 @@ from multiprocessing.connection import Connection
 import numpy as np
 
 from cw_client.shared.errors import FailedPrecondition, Internal, InvalidArgument, NotFound, ProtocolError
-from cw_client.shared.protocol import decode_values, pack, reply_error, reply_ok, unpack, unpack_frame
+from cw_client.shared.protocol import decode_values, pack, reply_error, reply_ok, unpack_frame
 from cw_server.eval.backends.base import SINGLE_THREADED
 from cw_server.service.limits import brief
+from cw_server.service.worker_pipe import ReplyReader, ReplySender
 
 _CONTEXT = multiprocessing.get_context("spawn")
 # A session steps one simulation: thread pools in numpy's BLAS or open3d's OpenMP would only
@@ -41,6 +43,7 @@ class Worker:
         self.process.start()
         child.close()
         self.conn: Connection = parent
+        self.replies = ReplyReader(parent.fileno())
         self.ready = False
         self.retired_at = 0.0
 
@@ -53,22 +56,20 @@ class Worker:
     def receive(self) -> tuple[dict, bytes] | None:
         """(header, reply frame), the ready notice as ({"ready": True}, b""), or None when the
         worker has died (EOF on the pipe)."""
-        try:
-            header = unpack(self.conn.recv_bytes())
-            if header.get("ready"):
-                self.ready = True
-                return header, b""
-            return header, self.conn.recv_bytes()
-        except (EOFError, OSError):
-            return None
+        received = self.replies.receive()
+        if received is not None and received[0].get("ready"):
+            self.ready = True
+            return received[0], b""
+        return received
 
     def retire(self) -> None:
         """Close the pipe without waiting: a worker exits on EOF. `finished()` reaps it later,
         so ending a session never blocks the server loop."""
-        try:
-            self.conn.close()
-        except OSError:
-            pass
+        for end in (self.conn, self.replies):
+            try:
+                end.close()
+            except OSError:
+                pass
         self.retired_at = time.monotonic()
 
     def finished(self, grace_s: float = 5.0) -> bool:
@@ -194,7 +195,8 @@ HANDLERS = {"session": _session_handler, "validator": _validator_handler}
 def _worker_main(conn: Connection, handler: str) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the server decides when workers stop
     handle = HANDLERS[handler]()
-    conn.send_bytes(pack({"ready": True}))
+    replies = ReplySender(conn.fileno())
+    replies.send({"ready": True})
     while True:
         try:
             frame = conn.recv_bytes()
@@ -216,7 +218,6 @@ def _worker_main(conn: Connection, handler: str) -> None:
             traceback.print_exc()
             reply = reply_error(request_id, Internal(f"{type(error).__name__}: {error}").to_wire())
             header = {"ok": False, "closed": True}
-        conn.send_bytes(pack(header))
-        conn.send_bytes(pack(reply))
+        replies.send(header, reply)
         if header.get("closed"):
             return

@@ -13,7 +13,7 @@ import zmq
 from cw_client.client import Client
 from cw_client.remote_env import RemoteEnv
 from cw_client.shared import errors
-from cw_client.shared.protocol import pack, reply_error, reply_ok, request, unpack
+from cw_client.shared.protocol import encode_array, pack, reply_error, reply_ok, request, unpack
 from tests.client.fake_server import FakeServer, echo
 
 TASK = "insertion_usb"
@@ -78,6 +78,26 @@ def test_an_error_about_an_unreadable_frame_is_raised_not_discarded():
     with FakeServer(unreadable) as server, Client(server.address, timeout_s=2.0) as client:
         with pytest.raises(errors.InvalidArgument, match="not msgpack"):
             client.hello()
+
+
+def test_a_large_replys_arrays_are_the_servers_writable_and_outlive_the_message():
+    """The client decodes straight from ZeroMQ's message (issue 21): what it returns owns its
+    memory, so the next reply, or writing into an array, changes nothing else."""
+    def images(request, index):
+        body = {"obs": {"wrist": encode_array(np.full((256, 256, 3), index, np.uint8)),
+                        "depth": encode_array(np.arange(320 * 240, dtype="<f4").reshape(320, 240) + index)}}
+        return reply_ok(request["id"], body)
+
+    with FakeServer(images) as server, Client(server.address, timeout_s=5.0) as client:
+        first = client.call("ping")["obs"]
+        second = client.call("ping")["obs"]
+    assert first["wrist"].dtype == np.uint8 and first["wrist"].shape == (256, 256, 3)
+    assert (first["wrist"] == 0).all() and (second["wrist"] == 1).all()
+    assert np.array_equal(first["depth"] + 1, second["depth"])
+    for array in (*first.values(), *second.values()):
+        assert array.flags.writeable and array.flags.owndata
+    first["wrist"][:] = 7
+    assert (second["wrist"] == 1).all()
 
 
 def test_requests_are_v1_envelopes_with_unique_ids_and_no_nil_options():
