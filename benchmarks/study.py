@@ -348,12 +348,13 @@ def ship(study: Study, jobs: int, dry_run: bool) -> None:
         (study.ship_to / "README.md").write_text(suite_readme(study.ship_to))
 
 
-def _average_success(score: dict) -> float:
-    """The paper's headline from the records: the offsets' success rates, equally weighted."""
-    offsets = sorted({e["offset"] for e in score["episodes"]})
-    rates = [sum(bool(e["success"]) for e in score["episodes"] if e["offset"] == o)
-             / sum(1 for e in score["episodes"] if e["offset"] == o) for o in offsets]
-    return 100 * sum(rates) / len(rates)
+def offset_average(episodes: list[dict]) -> float:
+    """The paper's headline from episode records: the success rate of each offset played,
+    the offsets equally weighted (0 for no records). The report uses it too."""
+    offsets = sorted({int(e["offset"]) for e in episodes})
+    rates = [sum(bool(e["success"]) for e in episodes if int(e["offset"]) == o)
+             / sum(1 for e in episodes if int(e["offset"]) == o) for o in offsets]
+    return sum(rates) / len(rates) if rates else 0.0
 
 
 def suite_readme(folder: Path) -> str:
@@ -372,7 +373,8 @@ def suite_readme(folder: Path) -> str:
         size = sum(f.stat().st_size for f in (entry / "checkpoint").iterdir()) / 1e6
         scores = {s: json.loads((entry / f"score_{s}.json").read_text()) for s in ("paper", "contact")
                   if (entry / f"score_{s}.json").exists()}
-        cells = [f"{_average_success(scores[s]):.1f}" if s in scores else "-" for s in ("paper", "contact")]
+        cells = [f"{100 * offset_average(scores[s]['episodes']):.1f}" if s in scores else "-"
+                 for s in ("paper", "contact")]
         lines.append(f"| {entry.name} | {size:.2f} | {cells[0]} | {cells[1]} |")
     return "\n".join(lines) + "\n"
 

@@ -34,7 +34,7 @@ from cw_client.shared.intervals import episode_bootstrap
 from cw_server.leaderboard.entries import Entry
 from cw_server.leaderboard.store_entries import load_store
 
-from study import Cell, Study, load_study
+from study import Cell, Study, load_study, offset_average
 
 POINTCLOUD_FF = "pointcloud,tactile_force_field_right"
 # The paper's Table 2 (success %, averaged over the four offsets) for the study's tasks, in
@@ -70,8 +70,7 @@ def offset_episodes(entry: Entry, offset: int) -> list[dict]:
 
 def average_over_offsets(entry: Entry) -> float:
     """The paper's headline: the offsets' success rates averaged with equal weight."""
-    rates = [r for r in (rate(offset_episodes(entry, offset)) for offset in entry.offsets) if r is not None]
-    return sum(r[0] for r in rates) / len(rates) if rates else 0.0
+    return offset_average(list(entry.episodes))
 
 
 def latest(entries: list[Entry], name: str, task: str, pair_slice: str) -> Entry | None:
